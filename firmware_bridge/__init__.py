@@ -1,0 +1,1 @@
+"""The flight "firmware": estimator, controllers, allocation and the links to plant and ground station."""

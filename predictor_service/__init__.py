@@ -1,0 +1,1 @@
+"""The PSO-LSTM tracking-error predictor: training and the online forecast/alert service."""

@@ -1,0 +1,191 @@
+"""The ``quav`` command: one dispatcher for every process and tool of the stack (DESIGN.md §9).
+
+Each subcommand lives in its own module, imported only when that subcommand runs (so ``quav --help``
+and ``quav router`` never import torch). A module that implements a subcommand exposes
+``add_arguments(parser)`` and ``run(args) -> int``. Subcommands whose issue is not done yet say so
+and exit 2.
+
+Exit codes: 0 success (also after Ctrl-C / SIGTERM), 1 a runtime failure, 2 bad arguments, a bad
+config file, or a subcommand that is not implemented yet.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from quav_sitl import __version__
+from quav_sitl.config import ConfigError
+from quav_sitl.options import add_common_arguments
+
+
+@dataclass(frozen=True)
+class Subcommand:
+    name: str
+    summary: str
+    description: str
+    module: str | None  # implementing module, or None while its issue is open
+    issue: int
+    instance: bool = True  # which common options apply
+    duration: bool = True
+    zenoh: bool = True
+
+
+SUBCOMMANDS: tuple[Subcommand, ...] = (
+    Subcommand(
+        "up",
+        "run the whole stack: router, plants, controllers, predictor",
+        "Start `quav router`, a plant and a controller per vehicle and one predictor as processes, wait "
+        "until each is ready, print the ground-station URLs, and stop them all on Ctrl-C.",
+        None,
+        9,
+    ),
+    Subcommand(
+        "router",
+        "a local zenoh router (tcp/127.0.0.1:7447)",
+        "Run a zenoh router that the stack's processes connect to as clients. Listens on "
+        "tcp/127.0.0.1:7447 unless --zenoh-listen says otherwise. Ctrl-C stops it (exit 0).",
+        "quav_sitl.router",
+        2,
+        instance=False,
+        duration=False,
+    ),
+    Subcommand(
+        "plant",
+        "the physics plant: PX4's simulator protocol on TCP 4560+i",
+        "Simulate one vehicle and serve it as PX4's simulator_mavlink expects: a TCP server on 4560+i "
+        "sending HIL_SENSOR, HIL_GPS and HIL_STATE_QUATERNION, stepping in lockstep on "
+        "HIL_ACTUATOR_CONTROLS. Truth is published on quav/{v}/truth.",
+        None,
+        5,
+    ),
+    Subcommand(
+        "controller",
+        "the flight firmware: estimator, SMC, plant and ground-station links",
+        "Connect to the plant on 4560+i as PX4 does, estimate the state, run the controller on every "
+        "HIL_SENSOR, talk MAVLink to ground stations on UDP 14550 and 14540+i, publish telemetry.",
+        None,
+        5,
+    ),
+    Subcommand(
+        "predictor",
+        "the online PSO-LSTM forecast and alert service",
+        "Subscribe to quav/*/telemetry, forecast every vehicle's tracking error and publish "
+        "quav/{v}/forecast and quav/{v}/alerts.",
+        None,
+        8,
+    ),
+    Subcommand(
+        "simulate",
+        "plant + controller in one process, as fast as possible",
+        "Fly a scenario in process (no sockets) and write the run as .npz or .csv.",
+        None,
+        4,
+    ),
+    Subcommand(
+        "paper",
+        "reproduce the paper's figures and metric tables",
+        "Fly the paper's scenarios with SMC, PID and SE(3) and write Figs. 7-16 and metric tables.",
+        None,
+        4,
+    ),
+    Subcommand(
+        "dataset",
+        "recordings for training from in-process flights",
+        "Fly scenarios (with randomised variants) in process and write 50 Hz recordings for training.",
+        None,
+        7,
+    ),
+    Subcommand(
+        "record",
+        "record live zenoh telemetry and truth to CSV",
+        "Subscribe to quav/*/telemetry and quav/*/truth and write one CSV recording per vehicle and run, "
+        "flushed as it goes (readable after a crash up to the last flush).",
+        "quav_sitl.record",
+        2,
+        instance=False,
+    ),
+    Subcommand(
+        "train",
+        "train the PSO-LSTM predictor and write its report",
+        "Search LSTM hyper-parameters with PSO on a recording, train the best, score it against the "
+        "baselines, and write the artifact and report.",
+        None,
+        7,
+    ),
+    Subcommand(
+        "alerts",
+        "print prediction alerts (and forecasts) as JSON lines",
+        "Subscribe to quav/*/alerts (optionally quav/*/forecast) and print one JSON object per line.",
+        None,
+        8,
+    ),
+)
+
+
+def _top_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="quav",
+        description="A MAVLink SITL stack for quadrotor research: a dual-loop adaptive sliding-mode "
+        "controller, a PX4-protocol physics plant, and a PSO-LSTM tracking-error predictor.",
+        epilog="Run 'quav COMMAND --help' for a command's options.",
+    )
+    parser.add_argument("--version", action="version", version=f"quav {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", title="commands")
+    for command in SUBCOMMANDS:
+        suffix = "" if command.module else f" [not implemented yet: issue {command.issue}]"
+        sub.add_parser(command.name, help=command.summary + suffix, add_help=False)
+    return parser
+
+
+def _sub_parser(command: Subcommand) -> argparse.ArgumentParser:
+    description = command.description
+    if command.module is None:
+        description += f"\n\nStatus: not implemented yet (issue {command.issue})."
+    parser = argparse.ArgumentParser(
+        prog=f"quav {command.name}",
+        description=description,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    add_common_arguments(parser, instance=command.instance, duration=command.duration, zenoh=command.zenoh)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``quav`` console script."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    top = _top_parser()
+    if not argv:
+        top.print_help(sys.stderr)
+        return 2
+    if argv[0].startswith("-"):
+        top.parse_args(argv)  # --help / --version exit here; anything else is an error
+        top.print_help(sys.stderr)
+        return 2
+    by_name = {c.name: c for c in SUBCOMMANDS}
+    command = by_name.get(argv[0])
+    if command is None:
+        top.parse_args(argv[:1])  # prints "invalid choice" and exits 2
+        return 2
+    parser = _sub_parser(command)
+    module = importlib.import_module(command.module) if command.module else None
+    if module is not None:
+        module.add_arguments(parser)
+    args = parser.parse_args(argv[1:])
+    if module is None:
+        print(f"quav {command.name}: not implemented yet (issue {command.issue})", file=sys.stderr)
+        return 2
+    try:
+        return int(module.run(args))
+    except ConfigError as exc:
+        print(f"quav {command.name}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
