@@ -16,6 +16,7 @@ import importlib
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Literal
 
 from quav_sitl import __version__
 from quav_sitl.config import ConfigError
@@ -31,7 +32,7 @@ class Subcommand:
     issue: int
     instance: bool = True  # which common options apply
     duration: bool = True
-    zenoh: bool = True
+    zenoh: bool | Literal["listen"] = True
 
 
 SUBCOMMANDS: tuple[Subcommand, ...] = (
@@ -52,6 +53,7 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         2,
         instance=False,
         duration=False,
+        zenoh="listen",
     ),
     Subcommand(
         "plant",

@@ -123,14 +123,11 @@ def _convert(tp: Any, value: Any, *, source: str, key: str) -> Any:
         if not isinstance(value, list | tuple):
             raise _fail(source, key, f"must be an array, got {_json_type(value)}")
         if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(
-                _convert(args[0], v, source=source, key=f"{key}[{i}]") for i, v in enumerate(value)
-            )
+            return tuple(_convert(args[0], v, source=source, key=f"{key}[{i}]") for i, v in enumerate(value))
         if len(value) != len(args):
             raise _fail(source, key, f"must have {len(args)} elements, got {len(value)}")
-        return tuple(
-            _convert(a, v, source=source, key=f"{key}[{i}]") for i, (a, v) in enumerate(zip(args, value))
-        )
+        pairs = enumerate(zip(args, value, strict=True))
+        return tuple(_convert(a, v, source=source, key=f"{key}[{i}]") for i, (a, v) in pairs)
     if origin is dict:
         if not isinstance(value, Mapping):
             raise _fail(source, key, f"must be a table, got {_json_type(value)}")
@@ -163,7 +160,9 @@ def _build(cls: type[T], data: Mapping[str, Any], *, source: str, prefix: str) -
     unknown = sorted(set(data) - set(fields))
     if unknown:
         expected = ", ".join(fields)
-        raise ConfigError(f"{source}: unknown key '{_join(prefix, unknown[0])}' (expected one of: {expected})")
+        raise ConfigError(
+            f"{source}: unknown key '{_join(prefix, unknown[0])}' (expected one of: {expected})"
+        )
     kwargs: dict[str, Any] = {}
     for name, field in fields.items():
         full = _join(prefix, name)

@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, Literal, TypeVar
 
 from quav_sitl.config import from_mapping, merge, overrides_to_mapping, read_toml
 
@@ -47,9 +47,12 @@ def add_common_arguments(
     *,
     instance: bool = True,
     duration: bool = True,
-    zenoh: bool = True,
+    zenoh: bool | Literal["listen"] = True,
 ) -> None:
-    """Add the shared options. Defaults are suppressed so that only flags the user gave are seen."""
+    """Add the shared options. Defaults are suppressed so that only flags the user gave are seen.
+
+    ``zenoh="listen"`` offers only ``--zenoh-listen`` and ``--zenoh-config`` (for the router).
+    """
     group = parser.add_argument_group("common options")
     sup = argparse.SUPPRESS
     group.add_argument(
@@ -80,7 +83,7 @@ def add_common_arguments(
             default=sup,
             help="stop after this many seconds of sim time",
         )
-    if zenoh:
+    if zenoh is True:
         group.add_argument(
             "--zenoh-mode", choices=("client", "peer", "router"), default=sup, help="zenoh mode (client)"
         )
@@ -91,8 +94,13 @@ def add_common_arguments(
             default=sup,
             help="zenoh endpoint to connect to (repeatable; default tcp/127.0.0.1:7447)",
         )
+    if zenoh:
         group.add_argument(
-            "--zenoh-listen", metavar="ENDPOINT", action="append", default=sup, help="zenoh endpoint to listen on"
+            "--zenoh-listen",
+            metavar="ENDPOINT",
+            action="append",
+            default=sup,
+            help="zenoh endpoint to listen on (repeatable)",
         )
         group.add_argument(
             "--zenoh-config", metavar="FILE.json5", default=sup, help="a zenoh config file, applied first"

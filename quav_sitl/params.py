@@ -244,8 +244,15 @@ class PidGains:
     nominal_inertia_kg_m2: Vec3 = (0.0038, 0.0038, 0.008)
 
     def __post_init__(self) -> None:
-        for name in ("pos_p", "vel_p", "att_p", "rate_p", "rate_max_rad_s", "vel_max_mps",
-                     "nominal_inertia_kg_m2"):
+        for name in (
+            "pos_p",
+            "vel_p",
+            "att_p",
+            "rate_p",
+            "rate_max_rad_s",
+            "vel_max_mps",
+            "nominal_inertia_kg_m2",
+        ):
             _positive_vec(name, getattr(self, name))
         for name in ("vel_i", "vel_d", "rate_i", "rate_d"):
             _non_negative_vec(name, getattr(self, name))

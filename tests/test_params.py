@@ -100,7 +100,14 @@ def test_paper_scenario_reads_eq_60_and_errata() -> None:
     assert s.reference.kind == "spiral"
     assert s.reference.yaw_rad == pytest.approx(math.pi / 3)
     assert s.mass.times_s == (0.0, 20.0, 40.0)  # erratum 10: steps at 20 s and 40 s
-    assert [s.mass.mass_at(t) for t in (0.0, 19.999, 20.0, 39.9, 40.0, 60.0)] == [3.5, 3.5, 1.8, 1.8, 0.9, 0.9]
+    assert [s.mass.mass_at(t) for t in (0.0, 19.999, 20.0, 39.9, 40.0, 60.0)] == [
+        3.5,
+        3.5,
+        1.8,
+        1.8,
+        0.9,
+        0.9,
+    ]
     gains = params.load_gains(s.gains).smc
     assert (gains.c1, gains.gamma1, gains.gamma2, gains.c2, gains.eta2) == (4.0, 0.55, 0.15, 15.0, 0.25)
     assert gains.lambda1 == (3.0, 3.0, 3.0) and gains.lambda2 == (30.0, 30.0, 30.0)  # erratum 9
@@ -192,9 +199,9 @@ def test_bad_element_inside_array_of_tables(tmp_path: Path) -> None:
 
 def test_singular_rotor_layout(tmp_path: Path) -> None:
     # every rotor on the x axis: no roll authority
-    text = _vehicle_text(
-        **{"position_m = [0.0, 0.5, 0.0]": "position_m = [0.25, 0.0, 0.0]"}
-    ).replace("position_m = [0.0, -0.5, 0.0]", "position_m = [-0.25, 0.0, 0.0]")
+    text = _vehicle_text(**{"position_m = [0.0, 0.5, 0.0]": "position_m = [0.25, 0.0, 0.0]"}).replace(
+        "position_m = [0.0, -0.5, 0.0]", "position_m = [-0.25, 0.0, 0.0]"
+    )
     msg = _error(tmp_path, "vehicles", text)
     assert msg == (
         "bad.toml: key 'rotors': the rotor layout is singular: thrust, roll, pitch and yaw are not independent"
@@ -235,11 +242,23 @@ def test_unknown_disturbance_kind(tmp_path: Path) -> None:
 
 
 def test_mass_schedule_must_start_at_zero_and_increase(tmp_path: Path) -> None:
-    msg = _error(tmp_path, "scenarios", _scenario_text(**{"times_s = [0.0, 20.0, 40.0]": "times_s = [0.0, 40.0, 20.0]"}))
+    msg = _error(
+        tmp_path,
+        "scenarios",
+        _scenario_text(**{"times_s = [0.0, 20.0, 40.0]": "times_s = [0.0, 40.0, 20.0]"}),
+    )
     assert msg == "bad.toml: key 'mass.times_s': must be strictly increasing"
-    msg = _error(tmp_path, "scenarios", _scenario_text(**{"times_s = [0.0, 20.0, 40.0]": "times_s = [1.0, 20.0, 40.0]"}))
+    msg = _error(
+        tmp_path,
+        "scenarios",
+        _scenario_text(**{"times_s = [0.0, 20.0, 40.0]": "times_s = [1.0, 20.0, 40.0]"}),
+    )
     assert msg == "bad.toml: key 'mass.times_s': must start at 0, got 1.0"
-    msg = _error(tmp_path, "scenarios", _scenario_text(**{"values_kg = [3.5, 1.8, 0.9]": "values_kg = [3.5, -1.8, 0.9]"}))
+    msg = _error(
+        tmp_path,
+        "scenarios",
+        _scenario_text(**{"values_kg = [3.5, 1.8, 0.9]": "values_kg = [3.5, -1.8, 0.9]"}),
+    )
     assert msg == "bad.toml: key 'mass.values_kg[1]': must be > 0, got -1.8"
 
 

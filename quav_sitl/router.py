@@ -1,0 +1,169 @@
+"""`quav router`: a local zenoh router that the stack's client sessions meet at (DESIGN.md §6, §9).
+
+Run it as `python -m quav_sitl.router [--listen EP ...] [--max-runtime S]`, or call `main(RouterConfig())`.
+It exits 0 on SIGINT/SIGTERM, on `stop`, or after `max_runtime_s`; 1 if it cannot listen.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import re
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import zenoh
+
+from quav_sitl.config import ConfigError
+from quav_sitl.options import build_config
+from quav_sitl.process import setup_logging, stop_on_signals
+from quav_sitl.zenoh_io import ZenohOptions, describe_zenoh_error, open_session
+
+__all__ = ["RouterConfig", "add_arguments", "main", "run"]
+
+_log = logging.getLogger("quav_sitl.router")  # also under python -m
+
+_LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL")
+_WAIT_SLICE_S = 0.2
+_OS_ERROR_RE = re.compile(r"([A-Za-z][^\[\]:]*\(os error \d+\))")
+
+
+@dataclass(frozen=True)
+class RouterConfig:
+    """Where the router listens and how long it may run; validated on construction."""
+
+    listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
+    config_file: str | None = None
+    max_runtime_s: float | None = None
+    log_level: str = "INFO"
+
+    def __post_init__(self) -> None:
+        if isinstance(self.listen, str):
+            raise ValueError(f"router listen must be a sequence of endpoints, got the string {self.listen!r}")
+        object.__setattr__(self, "listen", tuple(self.listen))
+        self.zenoh_options()  # validates the endpoints with ZenohOptions' messages
+        if not self.listen and self.config_file is None:
+            raise ValueError("router needs at least one listen endpoint")
+        if self.max_runtime_s is not None and not self.max_runtime_s > 0.0:
+            raise ValueError(f"max_runtime_s must be positive or None, got {self.max_runtime_s!r}")
+        if self.log_level.upper() not in _LOG_LEVELS:
+            raise ValueError(f"log_level must be one of {', '.join(_LOG_LEVELS)}, got {self.log_level!r}")
+
+    def zenoh_options(self) -> ZenohOptions:
+        """The zenoh options of the router's session."""
+        return ZenohOptions(mode="router", connect=(), listen=self.listen, config_file=self.config_file)
+
+
+def main(config: RouterConfig, *, stop: threading.Event | None = None) -> int:
+    """Run the router until `stop` is set, SIGINT/SIGTERM arrives, or `max_runtime_s` passes."""
+    setup_logging(config.log_level, name="quav.router")
+    deadline = None if config.max_runtime_s is None else time.monotonic() + config.max_runtime_s
+    with stop_on_signals(stop) as stop:
+        try:
+            session = open_session(config.zenoh_options())
+        except zenoh.ZError as exc:
+            _log.error("cannot listen on %s: %s", _failed_endpoint(config.listen, exc), _reason(exc))
+            return 1
+        except ValueError as exc:
+            _log.error("%s", exc)
+            return 1
+        with session:
+            for endpoint in config.listen:
+                _log.info("zenoh router listening on %s", endpoint)
+            while not stop.is_set():
+                if deadline is not None:
+                    remaining = deadline - time.monotonic()
+                    if remaining <= 0.0:
+                        _log.info("zenoh router reached max_runtime_s=%s", config.max_runtime_s)
+                        break
+                    stop.wait(min(_WAIT_SLICE_S, remaining))
+                else:
+                    stop.wait(_WAIT_SLICE_S)
+        _log.info("zenoh router stopped")
+    return 0
+
+
+def _failed_endpoint(listen: tuple[str, ...], exc: BaseException) -> str:
+    """The endpoint named in zenoh's error, else all of them."""
+    message = str(exc)
+    for endpoint in listen:
+        if endpoint in message:
+            return endpoint
+    return ", ".join(listen) or "the configured endpoints"
+
+
+def _reason(exc: BaseException) -> str:
+    """The OS reason in a zenoh listen error (e.g. `Address already in use (os error 98)`)."""
+    message = str(exc)
+    match = _OS_ERROR_RE.search(message)
+    if match:
+        return match.group(1).strip()
+    return describe_zenoh_error(exc)
+
+
+@dataclass(frozen=True)
+class _RouterOptions:
+    """The shape of `quav router`'s ``--config`` file and flags; only zenoh's listen and config apply."""
+
+    zenoh: ZenohOptions = field(default_factory=lambda: ZenohOptions(connect=()))
+    max_runtime_s: float | None = None
+    log_level: str = "INFO"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """`quav router`'s own options (the common ones are added by the dispatcher)."""
+    parser.add_argument(
+        "--max-runtime",
+        dest="max_runtime_s",
+        type=float,
+        metavar="S",
+        default=argparse.SUPPRESS,
+        help="stop after S wall-clock seconds (default: run until Ctrl-C)",
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    """`quav router`: listens on tcp/127.0.0.1:7447 unless --zenoh-listen says otherwise."""
+    options = build_config(_RouterOptions, args)
+    try:
+        config = RouterConfig(
+            listen=options.zenoh.listen or RouterConfig.listen,
+            config_file=options.zenoh.config_file,
+            max_runtime_s=options.max_runtime_s,
+            log_level=options.log_level,
+        )
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    return main(config)
+
+
+def _parse_args(argv: Sequence[str] | None) -> RouterConfig:
+    parser = argparse.ArgumentParser(prog="python -m quav_sitl.router", description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--listen",
+        action="append",
+        metavar="EP",
+        help="endpoint to listen on, repeatable (tcp/127.0.0.1:7447)",
+    )
+    parser.add_argument("--config-file", metavar="FILE", help="zenoh JSON5 config file, loaded first")
+    parser.add_argument("--max-runtime", type=float, metavar="S", help="stop after S seconds")
+    parser.add_argument("--log-level", default="INFO", choices=_LOG_LEVELS)
+    args = parser.parse_args(argv)
+    listen = tuple(args.listen) if args.listen else RouterConfig.listen
+    try:
+        return RouterConfig(
+            listen=listen,
+            config_file=args.config_file,
+            max_runtime_s=args.max_runtime,
+            log_level=args.log_level,
+        )
+    except ValueError as exc:
+        parser.error(str(exc))
+        raise  # unreachable: parser.error exits
+
+
+if __name__ == "__main__":
+    sys.exit(main(_parse_args(None)))
