@@ -176,6 +176,10 @@ def _build(cls: type[T], data: Mapping[str, Any], *, source: str, prefix: str) -
         return cls(**kwargs)
     except InvalidValue as exc:
         raise _fail(source, _join(prefix, exc.key), exc.message) from None
+    except ValueError as exc:  # a class validating with plain ValueErrors (e.g. ZenohOptions)
+        if prefix:
+            raise _fail(source, prefix, str(exc)) from None
+        raise ConfigError(f"{source}: {exc}") from None
 
 
 def from_mapping(cls: type[T], data: Mapping[str, Any], *, source: str) -> T:

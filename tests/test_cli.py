@@ -169,3 +169,12 @@ def test_bad_config_file_key_is_named(tmp_path: Path) -> None:
     with pytest.raises(ConfigError) as info:
         build_config(_Demo, _parse(["--config", str(path)]))
     assert str(info.value) == "run.toml and command line: key 'instance': must be an integer, got float"
+
+
+def test_bad_zenoh_endpoint_is_a_clean_error(capsys: pytest.CaptureFixture[str]) -> None:
+    assert cli.main(["record", "--zenoh-connect", "localhost"]) == 2
+    err = capsys.readouterr().err
+    assert err == (
+        "quav record: error: command line: key 'zenoh': zenoh endpoint 'localhost' must look like "
+        "tcp/127.0.0.1:7447\n"
+    )
