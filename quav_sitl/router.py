@@ -108,7 +108,9 @@ def _reason(exc: BaseException) -> str:
 class _RouterOptions:
     """The shape of `quav router`'s ``--config`` file and flags; only zenoh's listen and config apply."""
 
-    zenoh: ZenohOptions = field(default_factory=lambda: ZenohOptions(connect=()))
+    zenoh: ZenohOptions = field(
+        default_factory=lambda: ZenohOptions(mode="router", connect=(), listen=RouterConfig.listen)
+    )
     max_runtime_s: float | None = None
     log_level: str = "INFO"
 
@@ -130,7 +132,7 @@ def run(args: argparse.Namespace) -> int:
     options = build_config(_RouterOptions, args)
     try:
         config = RouterConfig(
-            listen=options.zenoh.listen or RouterConfig.listen,
+            listen=options.zenoh.listen,
             config_file=options.zenoh.config_file,
             max_runtime_s=options.max_runtime_s,
             log_level=options.log_level,

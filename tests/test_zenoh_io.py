@@ -1,7 +1,7 @@
 """zenoh_io and quav router against real zenoh sessions and processes, on loopback only.
 
 Every session disables multicast scouting (build_config always does) and uses an explicit endpoint on a
-free port; nothing here touches 7447. Waits are conditions with monotonic deadlines, never fixed sleeps.
+free port; only the test of the defaults uses 7447, as `quav router` does. Waits are conditions with monotonic deadlines, never fixed sleeps.
 """
 
 from __future__ import annotations
@@ -139,7 +139,7 @@ PUBLISHER_SCRIPT = textwrap.dedent(
     """
     import sys, time
     from quav_sitl import zenoh_io as z
-    options = z.ZenohOptions(mode="client", connect=(sys.argv[1],))
+    options = z.ZenohOptions() if sys.argv[1] == "default" else z.ZenohOptions(connect=(sys.argv[1],))
     with z.open_session(options) as session:
         token = z.declare_liveliness_token(session, z.alive_key(1, "plant"))
         publisher = z.declare_publisher(session, z.telemetry_key(1))
@@ -155,7 +155,7 @@ SUBSCRIBER_SCRIPT = textwrap.dedent(
     """
     import sys, time
     from quav_sitl import zenoh_io as z
-    options = z.ZenohOptions(mode="client", connect=(sys.argv[1],))
+    options = z.ZenohOptions() if sys.argv[1] == "default" else z.ZenohOptions(connect=(sys.argv[1],))
     with z.open_session(options) as session:
         subscriber = z.declare_subscriber_channel(session, "quav/*/telemetry")
         sample = subscriber.recv(timeout_s=15.0)
@@ -196,6 +196,22 @@ def test_router_routes_between_two_client_processes(
     assert json.loads(payload)["schema"] == "quav.telemetry/1"
     assert alive == "alive quav/1/alive/plant"
     assert publisher.poll() is None  # it was still publishing: the stop was ours
+
+
+def test_default_options_meet_at_quav_router_on_7447(processes: list[subprocess.Popen[str]]) -> None:
+    """The issue's case exactly: `quav router` and two processes, none given any zenoh option."""
+    assert ZenohOptions().connect == router.RouterConfig().listen == ("tcp/127.0.0.1:7447",)
+    assert not accepts_tcp(7447), "something already listens on 127.0.0.1:7447; stop it to run this test"
+    proc = spawn(["-m", "quav_sitl.cli", "router"])
+    processes.append(proc)
+    wait_until(lambda: proc.poll() is not None or accepts_tcp(7447), timeout_s=10, what="quav router on 7447")
+    assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
+    subscriber = spawn(["-c", SUBSCRIBER_SCRIPT, "default"])
+    publisher = spawn(["-c", PUBLISHER_SCRIPT, "default"])
+    processes.extend([subscriber, publisher])
+    out, err = subscriber.communicate(timeout=30)
+    assert subscriber.returncode == 0, err
+    assert out.splitlines()[0].startswith("received 1 quav/1/telemetry ")
 
 
 # -- 2. no router yet: nothing blocks, and the session connects when the router comes -------------
