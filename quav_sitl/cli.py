@@ -61,7 +61,7 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         "Simulate one vehicle and serve it as PX4's simulator_mavlink expects: a TCP server on 4560+i "
         "sending HIL_SENSOR, HIL_GPS and HIL_STATE_QUATERNION, stepping in lockstep on "
         "HIL_ACTUATOR_CONTROLS. Truth is published on quav/{v}/truth.",
-        None,
+        "quav_sitl.sitl.server",
         5,
     ),
     Subcommand(

@@ -1,0 +1,306 @@
+"""`quav plant`: one vehicle's plant served over PX4's simulator protocol on TCP 4560+i (DESIGN.md §5).
+
+The plant is the TCP server (TCP_NODELAY, address reuse, 127.0.0.1 unless told otherwise); the controller
+connects as PX4 does. One controller at a time; one that disconnects can reconnect and resumes the same
+run (it receives the pending tick again). A missing answer is a stall: counted and logged, never
+integrated through. Truth goes to zenoh ``quav/{v}/truth`` and, with ``--record``, to a CSV file, at the
+scenario's telemetry rate in sim time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import socket
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from quav_sitl import schema
+from quav_sitl.config import InvalidValue
+from quav_sitl.options import build_config
+from quav_sitl.params import load_setup
+from quav_sitl.recording import CsvRecordingWriter
+from quav_sitl.sitl import codec
+from quav_sitl.sitl.core import SimulatorCore
+from quav_sitl.zenoh_io import ZenohOptions
+
+BASE_PORT = 4560
+_POLL_S = 0.05
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    scenario: str = "sitl-time-varying"
+    instance: int = 0
+    host: str = "127.0.0.1"
+    port: int | None = None  # default 4560 + instance
+    speed: float | str = "max"  # "max", or the ratio of sim time to wall time (1.0 = real time)
+    duration_s: float | None = None  # default: the scenario's
+    repeat: int = 1  # runs to fly before exiting; 0 = forever
+    seed: int | None = None  # default: the scenario's
+    record: str | None = None  # CSV file of the truth
+    publish_truth: bool = True
+    stall_log_s: float = 1.0  # wall time without an answer before a stall is logged
+    max_runtime_s: float | None = None  # wall-time bound (tests)
+    log_level: str = "INFO"
+    zenoh: ZenohOptions = field(default_factory=ZenohOptions)
+    scenario_overrides: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if isinstance(self.speed, str) and self.speed != "max":
+            raise InvalidValue("speed", f"must be 'max' or a number > 0, got {self.speed!r}")
+        if not isinstance(self.speed, str) and not self.speed > 0:
+            raise InvalidValue("speed", f"must be 'max' or a number > 0, got {self.speed!r}")
+        if self.repeat < 0:
+            raise InvalidValue("repeat", f"must be >= 0, got {self.repeat}")
+        if self.instance < 0:
+            raise InvalidValue("instance", f"must be >= 0, got {self.instance}")
+
+    @property
+    def tcp_port(self) -> int:
+        return BASE_PORT + self.instance if self.port is None else self.port
+
+    @property
+    def vehicle_id(self) -> int:
+        return self.instance + 1
+
+
+class _TruthSink:
+    """Publishes and records truth at the telemetry rate."""
+
+    def __init__(self, core: SimulatorCore, config: PlantConfig, session: Any) -> None:
+        rates = core.setup.scenario.rates
+        self.every = rates.control_hz // rates.telemetry_hz
+        self.core = core
+        self.vehicle = config.vehicle_id
+        self.publisher = None
+        if session is not None:
+            from quav_sitl import zenoh_io
+
+            self.publisher = zenoh_io.declare_publisher(session, zenoh_io.truth_key(self.vehicle))
+        self.writer: CsvRecordingWriter | None = None
+        self.record_path = config.record
+        self.writer_run = -1
+
+    def maybe_emit(self) -> None:
+        core = self.core
+        if core.plant.tick % self.every:
+            return
+        t = core.truth()
+        record = schema.Truth(
+            vehicle=self.vehicle, run_id=core.run_id, t_s=t.t_us / 1e6, t_us=t.t_us, pos_enu_m=t.pos_enu_m,
+            vel_enu_mps=t.vel_enu_mps, euler_rad=t.euler_rad, mass_kg=t.mass_kg, d_f_n=t.d_f_n,
+            d_tau_nm=t.d_tau_nm,
+        )  # fmt: skip
+        if self.publisher is not None:
+            self.publisher.put(schema.encode(record))
+        if self.record_path is not None:
+            if self.writer_run != core.run_id:
+                self._open_writer()
+            assert self.writer is not None
+            self.writer.write_row(schema.flatten(record))
+
+    def _open_writer(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+        path = Path(self.record_path)
+        if self.core.runs > 1:
+            path = path.with_name(f"{path.stem}-run{self.core.run_id}{path.suffix}")
+        metadata = {"vehicle": self.vehicle, "run_id": self.core.run_id, "writer": "quav plant",
+                    "scenario": self.core.setup.scenario.name}  # fmt: skip
+        self.writer = CsvRecordingWriter(path, schema.columns(schema.Truth), metadata=metadata)
+        self.writer_run = self.core.run_id
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+
+
+_REJECTIONS = ("bad_data", "unknown", "stale_answers", "invalid_controls", "ignored_messages")
+
+
+def _log_new_rejections(log: logging.Logger, counts: Counter[str], logged: set[str]) -> None:
+    """Log each kind of rejected input once (later ones are only counted: no log floods)."""
+    for kind in _REJECTIONS:
+        if counts.get(kind) and kind not in logged:
+            logged.add(kind)
+            log.warning("rejected input from the controller: %s (further ones are only counted)", kind)
+
+
+def _listen(host: str, port: int) -> socket.socket:
+    server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    server.bind((host, port))
+    server.listen(1)
+    server.settimeout(_POLL_S)
+    return server
+
+
+def serve(config: PlantConfig, *, stop: threading.Event, session: Any = None) -> int:
+    """The lockstep loop. Returns 0 when the runs are flown or ``stop`` is set, 1 if it cannot listen."""
+    log = logging.getLogger("quav.plant")
+    overrides = dict(config.scenario_overrides)
+    if config.duration_s is not None:
+        overrides["duration_s"] = config.duration_s
+    setup = load_setup(config.scenario, overrides=overrides)
+    core = SimulatorCore(setup, vehicle_id=config.vehicle_id, seed=config.seed)
+    parser = codec.Parser.create()
+    try:
+        server = _listen(config.host, config.tcp_port)
+    except OSError as exc:
+        log.error("cannot listen on tcp %s:%d: %s", config.host, config.tcp_port, exc.strerror or exc)
+        return 1
+    sink = _TruthSink(core, config, session)
+    log.info(
+        "plant listening on tcp %s:%d (vehicle %d, scenario %s, run %d)",
+        config.host, config.tcp_port, config.vehicle_id, setup.scenario.name, core.run_id,
+    )  # fmt: skip
+    speed = None if config.speed == "max" else float(config.speed)
+    started = time.monotonic()
+    wall0, sim0 = started, 0.0
+    client: socket.socket | None = None
+    waiting_since = time.monotonic()
+    stall_logged = False
+    stalls = 0
+    logged_kinds: set[str] = set()
+    sink.maybe_emit()
+    try:
+        while not stop.is_set():
+            if config.max_runtime_s is not None and time.monotonic() - started > config.max_runtime_s:
+                log.info("max_runtime_s reached")
+                break
+            if client is None:
+                try:
+                    client, peer = server.accept()
+                except TimeoutError:
+                    continue
+                client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+                client.settimeout(_POLL_S)
+                core.counters["connections"] += 1
+                log.info("controller connected from %s:%d; sending t=%.3f s", *peer, core.t_us / 1e6)
+                client.sendall(core.greeting())
+                waiting_since, stall_logged = time.monotonic(), False
+                continue
+            try:
+                data = client.recv(65536)
+            except TimeoutError:
+                waited = time.monotonic() - waiting_since
+                if waited > config.stall_log_s and not stall_logged:
+                    stalls += 1
+                    stall_logged = True
+                    log.warning("lockstep stall: no answer to t=%.3f s for %.1f s", core.t_us / 1e6, waited)
+                continue
+            except OSError:
+                data = b""
+            if not data:
+                log.info(
+                    "controller disconnected; waiting for a controller to resume t=%.3f s", core.t_us / 1e6
+                )
+                client.close()
+                client = None
+                continue
+            out = b""
+            for msg in parser.feed(data):
+                before = core.answered
+                reply = core.handle(msg)
+                if core.answered != before:
+                    sink.maybe_emit()  # the tick just integrated
+                if core.run_over:
+                    if config.repeat and core.runs >= config.repeat:
+                        log.info("run %d flown (%.1f s of sim time)", core.run_id, core.plant.t_s)
+                        stop.set()
+                        break
+                    core.start_run()
+                    sink.maybe_emit()
+                    log.info("new run %d", core.run_id)
+                    wall0, sim0 = time.monotonic(), 0.0
+                    reply = core.pending
+                if reply:
+                    out += reply
+                    waiting_since, stall_logged = time.monotonic(), False
+            _log_new_rejections(log, Counter(core.counters) + Counter(parser.rejected), logged_kinds)
+            if out:
+                if speed is not None:
+                    target = wall0 + (core.plant.t_s - sim0) / speed
+                    delay = target - time.monotonic()
+                    if delay > 0:
+                        time.sleep(delay)
+                    elif delay < -0.25:  # fell behind (a stall): re-base rather than sprint
+                        wall0, sim0 = time.monotonic(), core.plant.t_s
+                try:
+                    client.sendall(out)
+                except OSError:
+                    client.close()
+                    client = None
+    finally:
+        if client is not None:
+            client.close()
+        server.close()
+        sink.close()
+        counts = Counter(core.counters) + Counter(parser.rejected)
+        counts["stalls"] = stalls
+        log.info(
+            "plant stopped at t=%.3f s of run %d; counters %s", core.plant.t_s, core.run_id, dict(counts)
+        )
+    return 0
+
+
+def main(config: PlantConfig, *, stop: threading.Event | None = None) -> int:
+    """`quav plant`: serve until the runs are flown, SIGINT/SIGTERM, or ``stop``."""
+    from quav_sitl.process import setup_logging, stop_on_signals
+
+    setup_logging(config.log_level, name="quav.plant")
+    with stop_on_signals(stop) as stopping:
+        if not config.publish_truth:
+            return serve(config, stop=stopping)
+        from quav_sitl import zenoh_io
+
+        with zenoh_io.open_session(config.zenoh) as session:
+            token = zenoh_io.declare_liveliness_token(session, zenoh_io.alive_key(config.vehicle_id, "plant"))
+            try:
+                return serve(config, stop=stopping, session=session)
+            finally:
+                token.undeclare()
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sup = argparse.SUPPRESS
+    parser.add_argument("--scenario", default=sup, help="scenario name or TOML path (sitl-time-varying)")
+    parser.add_argument("--host", default=sup, help="address to listen on (127.0.0.1)")
+    parser.add_argument("--port", type=int, default=sup, help="TCP port (4560 + instance)")
+    parser.add_argument(
+        "--speed",
+        default=sup,
+        type=_speed,
+        help="'max' (as fast as the controller answers) or a sim/wall ratio (1.0)",
+    )
+    parser.add_argument("--repeat", type=int, default=sup, help="runs to fly before exiting (1; 0 = forever)")
+    parser.add_argument("--seed", type=int, default=sup, help="override the scenario's seed")
+    parser.add_argument("--record", metavar="FILE.csv", default=sup, help="record the truth to a CSV file")
+    parser.add_argument(
+        "--no-truth",
+        dest="publish_truth",
+        action="store_false",
+        default=sup,
+        help="do not publish truth on zenoh",
+    )
+
+
+def _speed(text: str) -> float | str:
+    if text == "max":
+        return text
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected 'max' or a number, got {text!r}") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return value
+
+
+def run(args: argparse.Namespace) -> int:
+    return main(build_config(PlantConfig, args))
