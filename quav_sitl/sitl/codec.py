@@ -84,7 +84,7 @@ def encode_gps(mav: mavlink.MAVLink, gps: GpsSample) -> bytes:
 
 
 def _clamp_int(value: float, lo: int, hi: int) -> int:
-    return max(lo, min(hi, int(round(value))))
+    return max(lo, min(hi, round(value)))
 
 
 def encode_state_quaternion(
@@ -100,12 +100,13 @@ def encode_state_quaternion(
     fx, fy, fz = frames.flu_to_frd(specific_flu)
     mg = 1000.0 / gravity_mps2
     speed = math.sqrt(vn * vn + ve * ve + vd * vd) * 100.0
+    i16 = (-32768, 32767)
     msg = mav.hil_state_quaternion_encode(
         truth.t_us, list(q), p, q_, r,
-        int(round(geo.lat_deg * 1e7)), int(round(geo.lon_deg * 1e7)), int(round(geo.alt_m * 1000.0)),
-        _clamp_int(vn * 100, -32768, 32767), _clamp_int(ve * 100, -32768, 32767), _clamp_int(vd * 100, -32768, 32767),
+        round(geo.lat_deg * 1e7), round(geo.lon_deg * 1e7), round(geo.alt_m * 1000.0),
+        _clamp_int(vn * 100, *i16), _clamp_int(ve * 100, *i16), _clamp_int(vd * 100, *i16),
         _clamp_int(speed, 0, 65535), _clamp_int(speed, 0, 65535),
-        _clamp_int(fx * mg, -32768, 32767), _clamp_int(fy * mg, -32768, 32767), _clamp_int(fz * mg, -32768, 32767),
+        _clamp_int(fx * mg, *i16), _clamp_int(fy * mg, *i16), _clamp_int(fz * mg, *i16),
     )  # fmt: skip
     return msg.pack(mav)
 
