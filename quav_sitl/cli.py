@@ -69,7 +69,7 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         "the flight firmware: estimator, SMC, plant and ground-station links",
         "Connect to the plant on 4560+i as PX4 does, estimate the state, run the controller on every "
         "HIL_SENSOR, talk MAVLink to ground stations on UDP 14550 and 14540+i, publish telemetry.",
-        None,
+        "firmware_bridge.controller",
         5,
     ),
     Subcommand(

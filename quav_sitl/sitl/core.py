@@ -81,8 +81,10 @@ class SimulatorCore:
     # ------------------------------------------------------------------ messages
 
     def _tick_bytes(self, *, reset: bool = False) -> bytes:
+        """One tick's messages. HIL_SENSOR comes last: it closes the tick, so a controller that answers
+        on HIL_SENSOR has that tick's GPS and truth already."""
         plant = self.plant
-        out = codec.encode_sensor(self.mav, plant.sensors(), reset=reset)
+        out = b""
         if plant.gps_due:
             out += codec.encode_gps(self.mav, plant.gps())
         tick = plant.tick
@@ -96,7 +98,7 @@ class SimulatorCore:
                 )
             if every_o and tick % every_o == 0:
                 out += codec.encode_odometry(self.mav, truth)
-        return out
+        return out + codec.encode_sensor(self.mav, plant.sensors(), reset=reset)
 
     def handle(self, msg: Any) -> bytes:
         """Take one message from the controller; return the bytes to send back (possibly none)."""

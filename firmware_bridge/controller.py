@@ -1,0 +1,250 @@
+"""`quav controller` (`python -m firmware_bridge`): the flight firmware as a process (DESIGN.md §5).
+
+It connects to the plant on TCP 4560+i as PX4 does (a client, retrying with back-off), sends HEARTBEAT at
+start and at 1 Hz of wall time, and answers every HIL_SENSOR with exactly one HIL_ACTUATOR_CONTROLS
+(the per-tick logic is `FlightSoftware`). When the plant goes away it waits and reconnects; a reset bit
+re-initialises it. Telemetry goes to zenoh ``quav/{v}/telemetry`` (never blocking: DROP) and, with
+``--record``, to a CSV file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import socket
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from quav_sitl import schema
+from quav_sitl.config import InvalidValue
+from quav_sitl.options import build_config
+from quav_sitl.params import load_setup
+from quav_sitl.recording import CsvRecordingWriter
+from quav_sitl.sitl import codec
+from quav_sitl.zenoh_io import ZenohOptions
+
+BASE_PORT = 4560
+_POLL_S = 0.05
+_BACKOFF_INITIAL_S = 0.05
+_BACKOFF_MAX_S = 1.0
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    scenario: str = "sitl-time-varying"
+    instance: int = 0
+    host: str = "127.0.0.1"
+    port: int | None = None  # the plant's port; default 4560 + instance
+    controller: str = "smc"  # smc, pid, se3 or package.module:Class
+    state_source: str = "estimate"  # estimate (from HIL_SENSOR/HIL_GPS) or truth (from ODOMETRY)
+    duration_s: float | None = None  # stop once sim time reaches this
+    record: str | None = None  # CSV file of the telemetry
+    publish_telemetry: bool = True
+    max_runtime_s: float | None = None  # wall-time bound (tests)
+    log_level: str = "INFO"
+    zenoh: ZenohOptions = field(default_factory=ZenohOptions)
+    scenario_overrides: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.state_source not in ("estimate", "truth"):
+            raise InvalidValue("state_source", f"must be 'estimate' or 'truth', got {self.state_source!r}")
+        if self.instance < 0:
+            raise InvalidValue("instance", f"must be >= 0, got {self.instance}")
+
+    @property
+    def tcp_port(self) -> int:
+        return BASE_PORT + self.instance if self.port is None else self.port
+
+    @property
+    def vehicle_id(self) -> int:
+        return self.instance + 1
+
+
+class _TelemetrySink:
+    def __init__(self, config: ControllerConfig, session: Any) -> None:
+        self.publisher = None
+        if session is not None:
+            from quav_sitl import zenoh_io
+
+            self.publisher = zenoh_io.declare_publisher(session, zenoh_io.telemetry_key(config.vehicle_id))
+        self.path = config.record
+        self.writer: CsvRecordingWriter | None = None
+        self.writer_run: int | None = None
+        self.dropped = 0
+
+    def emit(self, samples: list[schema.Telemetry]) -> None:
+        for sample in samples:
+            if self.publisher is not None and not self.publisher.put(schema.encode(sample)):
+                self.dropped += 1
+            if self.path is not None:
+                if self.writer_run != sample.run_id:
+                    self._open(sample)
+                assert self.writer is not None
+                self.writer.write_row(schema.flatten(sample))
+
+    def _open(self, sample: schema.Telemetry) -> None:
+        path = Path(self.path)
+        if self.writer is not None:
+            self.writer.close()
+            path = path.with_name(f"{path.stem}-run{sample.run_id}{path.suffix}")
+        metadata = {"vehicle": sample.vehicle, "run_id": sample.run_id, "writer": "quav controller"}
+        self.writer = CsvRecordingWriter(path, schema.columns(schema.Telemetry), metadata=metadata)
+        self.writer_run = sample.run_id
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+
+
+def _connect(host: str, port: int, stop: threading.Event, log: logging.Logger) -> socket.socket | None:
+    """Connect as PX4 does: retry until the plant listens (back-off up to 1 s), or ``stop``."""
+    delay = _BACKOFF_INITIAL_S
+    logged = False
+    while not stop.is_set():
+        try:
+            sock = socket.create_connection((host, port), timeout=1.0)
+        except OSError:
+            if not logged:
+                log.info("waiting for the plant on tcp %s:%d", host, port)
+                logged = True
+            stop.wait(delay)
+            delay = min(_BACKOFF_MAX_S, delay * 2)
+            continue
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        sock.settimeout(_POLL_S)
+        return sock
+    return None
+
+
+def fly(config: ControllerConfig, *, stop: threading.Event, session: Any = None) -> int:
+    """Connect, fly, reconnect: until ``stop``, ``duration_s`` of sim time, or ``max_runtime_s``."""
+    from firmware_bridge.flight import FlightSoftware
+
+    log = logging.getLogger("quav.controller")
+    setup = load_setup(config.scenario, overrides=config.scenario_overrides)
+    firmware = FlightSoftware(
+        setup, controller=config.controller, state_source=config.state_source, vehicle_id=config.vehicle_id
+    )
+    sink = _TelemetrySink(config, session)
+    started = time.monotonic()
+    if config.max_runtime_s is not None:
+        timer = threading.Timer(config.max_runtime_s, stop.set)
+        timer.daemon = True
+        timer.start()
+    try:
+        while not stop.is_set():
+            sock = _connect(config.host, config.tcp_port, stop, log)
+            if sock is None:
+                break
+            log.info("connected to the plant on tcp %s:%d", config.host, config.tcp_port)
+            parser = codec.Parser.create()
+            try:
+                _serve_connection(sock, firmware, parser, sink, config, stop, log)
+            finally:
+                sock.close()
+            for kind, count in parser.rejected.items():
+                log.warning("rejected %d %s frames from the plant", count, kind)
+    finally:
+        sink.close()
+        log.info(
+            "controller stopped after %.1f s wall; counters %s; telemetry dropped %d",
+            time.monotonic() - started, dict(firmware.counters), sink.dropped,
+        )  # fmt: skip
+    return 0
+
+
+def _serve_connection(
+    sock: socket.socket,
+    firmware: Any,
+    parser: codec.Parser,
+    sink: _TelemetrySink,
+    config: ControllerConfig,
+    stop: threading.Event,
+    log: logging.Logger,
+) -> None:
+    try:
+        sock.sendall(firmware.on_connect())
+    except OSError:
+        return
+    next_heartbeat = time.monotonic() + 1.0
+    while not stop.is_set():
+        now = time.monotonic()
+        if now >= next_heartbeat:
+            sock.sendall(codec.encode_heartbeat(firmware.mav))
+            next_heartbeat = now + 1.0
+        try:
+            data = sock.recv(65536)
+        except TimeoutError:
+            continue
+        except OSError:
+            data = b""
+        if not data:
+            log.info("the plant went away; reconnecting")
+            return
+        out = b""
+        for msg in parser.feed(data):
+            out += firmware.handle(msg)
+        if out:
+            try:
+                sock.sendall(out)
+            except OSError:
+                log.info("the plant went away; reconnecting")
+                return
+        samples = firmware.take_telemetry()
+        if samples:
+            sink.emit(samples)
+        state = firmware.last_state
+        if (
+            config.duration_s is not None
+            and state is not None
+            and state.t_s + firmware.dt_s >= config.duration_s
+        ):
+            log.info("duration reached (%.3f s of sim time)", state.t_s + firmware.dt_s)
+            stop.set()
+
+
+def main(config: ControllerConfig, *, stop: threading.Event | None = None) -> int:
+    """`quav controller`: fly until SIGINT/SIGTERM, ``stop``, or a bound in the config."""
+    from quav_sitl.process import setup_logging, stop_on_signals
+
+    setup_logging(config.log_level, name="quav.controller")
+    with stop_on_signals(stop) as stopping:
+        if not config.publish_telemetry:
+            return fly(config, stop=stopping)
+        from quav_sitl import zenoh_io
+
+        with zenoh_io.open_session(config.zenoh) as session:
+            key = zenoh_io.alive_key(config.vehicle_id, "controller")
+            token = zenoh_io.declare_liveliness_token(session, key)
+            try:
+                return fly(config, stop=stopping, session=session)
+            finally:
+                token.undeclare()
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sup = argparse.SUPPRESS
+    parser.add_argument("--scenario", default=sup, help="scenario name or TOML path (sitl-time-varying)")
+    parser.add_argument("--host", default=sup, help="the plant's address (127.0.0.1)")
+    parser.add_argument("--port", type=int, default=sup, help="the plant's TCP port (4560 + instance)")
+    parser.add_argument("--controller", default=sup, help="smc, pid, se3 or package.module:Class (smc)")
+    parser.add_argument(
+        "--state-source",
+        choices=("estimate", "truth"),
+        default=sup,
+        help="what the controller flies on (estimate)",
+    )
+    parser.add_argument(
+        "--record", metavar="FILE.csv", default=sup, help="record the telemetry to a CSV file"
+    )
+    parser.add_argument(
+        "--no-telemetry", dest="publish_telemetry", action="store_false", default=sup,
+        help="do not publish telemetry on zenoh",
+    )  # fmt: skip
+
+
+def run(args: argparse.Namespace) -> int:
+    return main(build_config(ControllerConfig, args))

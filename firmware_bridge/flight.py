@@ -1,0 +1,262 @@
+"""The flight software's per-tick logic, shared by `quav controller` and the in-process loopback run.
+
+`FlightSoftware` takes the simulator's decoded MAVLink messages and returns bytes to send back: on each
+HIL_SENSOR it updates the state estimate (or takes the truth that came with the tick), samples the
+reference, runs the controller and the allocation, and answers with exactly one HIL_ACTUATOR_CONTROLS
+carrying that HIL_SENSOR's ``time_usec`` (DESIGN.md §5). No sockets, clocks or files: the process shell
+(`firmware_bridge.controller`) and the loopback harness (`firmware_bridge.loopback`) do the I/O, which is
+why a SITL run and an in-process run of the same scenario and seed are the same flight, bit for bit.
+
+Starts and restarts (DESIGN.md §5): a HIL_SENSOR with the reset bit starts a new run (estimator,
+controller and reference restart; the scenario arms and flies if it autostarts). A first HIL_SENSOR
+without it means this controller joined a run in progress: it initialises from the sensors and, if the
+vehicle is airborne, takes over in AUTO.LOITER at the current position, armed; on the ground it waits
+disarmed.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass
+from typing import Any
+
+from firmware_bridge.control import make_controller
+from firmware_bridge.control.allocation import Allocator
+from firmware_bridge.control.attitude_model import euler_rates
+from firmware_bridge.control.protocol import ControlCommand, ReferencePoint, VehicleState
+from firmware_bridge.trajectories import from_params
+from pymavlink.dialects.v20 import common as mavlink
+from quav_sitl import frames, schema
+from quav_sitl.params import Setup
+from quav_sitl.sitl import codec
+
+MODE_MISSION = "AUTO.MISSION"
+MODE_LOITER = "AUTO.LOITER"
+AIRBORNE_HEIGHT_M = 0.3  # above this (or moving faster than AIRBORNE_SPEED_MPS) a joining controller holds
+AIRBORNE_SPEED_MPS = 0.5
+
+
+@dataclass(frozen=True)
+class Hold:
+    """A hold-position reference (AUTO.LOITER)."""
+
+    pos_enu_m: tuple[float, float, float]
+    yaw_rad: float
+
+    def sample(self, t_s: float) -> ReferencePoint:
+        return ReferencePoint(self.pos_enu_m, yaw_rad=self.yaw_rad)
+
+
+class FlightSoftware:
+    """One vehicle's firmware: estimator or truth, reference, controller, allocation, arming."""
+
+    def __init__(
+        self,
+        setup: Setup,
+        *,
+        controller: str = "smc",
+        state_source: str = "estimate",
+        vehicle_id: int = 1,
+    ) -> None:
+        if state_source not in ("estimate", "truth"):
+            raise ValueError(f"state_source must be 'estimate' or 'truth', got {state_source!r}")
+        sc = setup.scenario
+        self.setup = setup
+        self.vehicle_id = vehicle_id
+        self.state_source = state_source
+        self.control_hz = sc.rates.control_hz
+        self.dt_s = 1.0 / self.control_hz
+        self.telemetry_every = self.control_hz // sc.rates.telemetry_hz
+        self.controller = make_controller(
+            controller, gains=setup.gains, vehicle=setup.vehicle, rate_hz=self.control_hz, mode=sc.mode
+        )
+        self.allocator = Allocator(setup.vehicle)
+        self.n_motors = len(setup.vehicle.rotors)
+        self.mav = codec.endpoint("controller", system_id=vehicle_id)
+        self.estimator = _make_estimator(setup, state_source)
+        self.counters: Counter[str] = Counter()
+        self.run_id = 0
+        self.armed = False
+        self.mode = MODE_LOITER
+        self.reference: Any = Hold((0.0, 0.0, 0.0), 0.0)
+        self.started = False  # seen the first HIL_SENSOR of this connection's run
+        self.tick = 0
+        self.last_command: ControlCommand | None = None
+        self.last_controls: tuple[float, ...] = (0.0,) * self.n_motors
+        self.last_state: VehicleState | None = None
+        self.telemetry: list[schema.Telemetry] = []  # produced, not yet taken by the shell
+        self._tick_messages: list[Any] = []  # GPS and truth of the tick whose HIL_SENSOR is to come
+
+    # ------------------------------------------------------------------ link
+
+    def hello(self) -> bytes:
+        """What the controller sends on connecting: HEARTBEAT and the message intervals it wants."""
+        out = codec.encode_heartbeat(self.mav)
+        if self.state_source == "truth":  # precise float truth every tick; #115 is not needed
+            out += codec.encode_message_interval(self.mav, codec.MSG_ODOMETRY, self.tick_us)
+            out += codec.encode_message_interval(self.mav, codec.MSG_HIL_STATE_QUATERNION, -1)
+        else:  # the estimator flies on HIL_SENSOR / HIL_GPS; truth is not needed at all
+            out += codec.encode_message_interval(self.mav, codec.MSG_HIL_STATE_QUATERNION, -1)
+        return out
+
+    @property
+    def tick_us(self) -> int:
+        return 1_000_000 // self.control_hz
+
+    def on_connect(self) -> bytes:
+        """A new connection: the plant will (re)send the pending tick; start from it afresh."""
+        self.started = False
+        return self.hello()
+
+    def handle(self, msg: Any) -> bytes:
+        """One message from the simulator; the bytes to send back (an actuator message, or nothing)."""
+        msg_id = msg.get_msgId()
+        if msg_id == codec.MSG_HIL_SENSOR:
+            return self._on_sensor(msg)
+        if msg_id in (codec.MSG_HIL_GPS, codec.MSG_ODOMETRY, codec.MSG_HIL_STATE_QUATERNION):
+            self._tick_messages.append(msg)  # used when the tick's HIL_SENSOR (its last message) comes
+        elif msg_id == mavlink.MAVLINK_MSG_ID_NAMED_VALUE_INT and msg.name == codec.RUN_ID_NAME:
+            self.run_id = msg.value
+        elif msg_id != mavlink.MAVLINK_MSG_ID_COMMAND_ACK:
+            self.counters["ignored_messages"] += 1
+        return b""
+
+    # ------------------------------------------------------------------ the tick
+
+    def _on_sensor(self, msg: Any) -> bytes:
+        imu = codec.decode_sensor(msg)
+        reset = bool(msg.fields_updated & codec.FIELDS_RESET)
+        t_s = imu.t_us / 1e6
+        if reset:
+            self._start_run()
+        for earlier in self._tick_messages:
+            self._apply(earlier)
+        self._tick_messages.clear()
+        self.estimator.update_imu(imu, self.dt_s)
+        est = self.estimator.estimate()
+        if not self.started:
+            self.started = True
+            if not reset:
+                self._join_in_flight(est)
+        state = VehicleState(
+            t_s, est.pos_enu_m, est.vel_enu_mps, est.euler_rad,
+            euler_rates(est.euler_rad[0], est.euler_rad[1], est.omega_body_rad_s), est.omega_body_rad_s,
+            armed=self.armed, on_ground=not self.armed,
+        )  # fmt: skip
+        ref = self.reference.sample(t_s)
+        cmd = self.controller.update(state, ref)
+        if self.armed:
+            controls = self.allocator.allocate(cmd.u1_n, cmd.torque_flu_nm).controls
+        else:
+            controls = (0.0,) * self.n_motors
+        self.last_command, self.last_controls, self.last_state = cmd, controls, state
+        if self.tick % self.telemetry_every == 0:
+            self.telemetry.append(self._telemetry(imu.t_us, state, ref, cmd, controls))
+        self.tick += 1
+        return codec.encode_actuators(self.mav, imu.t_us, controls, armed=self.armed)
+
+    def _apply(self, msg: Any) -> None:
+        msg_id = msg.get_msgId()
+        if msg_id == codec.MSG_HIL_GPS:
+            self.estimator.update_gps(codec.decode_gps(msg))
+        elif msg_id == codec.MSG_ODOMETRY:
+            self.estimator.update_truth_sample(codec.decode_odometry(msg))
+        else:
+            self.estimator.update_truth_sample(codec.decode_state_quaternion(msg, frames.ZURICH), coarse=True)
+
+    def _start_run(self) -> None:
+        sc = self.setup.scenario
+        self.estimator.reset()
+        self.controller.reset()
+        self.tick = 0
+        self.started = True
+        self.counters["runs"] += 1
+        if sc.autostart:
+            self.armed, self.mode = True, MODE_MISSION
+            self.reference = from_params(sc.reference)
+        else:
+            self.armed, self.mode = False, MODE_LOITER
+            p = sc.initial.pos_enu_m
+            self.reference = Hold((p[0], p[1], p[2]), sc.initial.euler_rad[2])
+
+    def _join_in_flight(self, est: Any) -> None:
+        """DESIGN.md §5: a controller started mid-run holds where the vehicle is if it is airborne."""
+        self.controller.reset()
+        self.counters["joined_in_flight"] += 1
+        v = est.vel_enu_mps
+        airborne = est.pos_enu_m[2] > AIRBORNE_HEIGHT_M or math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2) > (
+            AIRBORNE_SPEED_MPS
+        )
+        if airborne:
+            self.armed, self.mode = True, MODE_LOITER
+            self.reference = Hold(est.pos_enu_m, est.euler_rad[2])
+        else:
+            self.armed, self.mode = False, MODE_LOITER
+            self.reference = Hold(est.pos_enu_m, est.euler_rad[2])
+
+    def _telemetry(
+        self,
+        t_us: int,
+        state: VehicleState,
+        ref: ReferencePoint,
+        cmd: ControlCommand,
+        controls: tuple[float, ...],
+    ) -> schema.Telemetry:
+        p, r = state.pos_enu_m, ref.pos_enu_m
+        e = (p[0] - r[0], p[1] - r[1], p[2] - r[2])
+        mass = cmd.mass_hat_kg if math.isfinite(cmd.mass_hat_kg) else None
+        d_hat = cmd.d_hat_f_n if all(math.isfinite(x) for x in cmd.d_hat_f_n) else None
+        return schema.Telemetry(
+            vehicle=self.vehicle_id, run_id=self.run_id, seq=self.tick, t_s=t_us / 1e6, t_us=t_us,
+            pos_enu_m=p, vel_enu_mps=state.vel_enu_mps, ref_enu_m=r, err_enu_m=e,
+            err_norm_m=math.sqrt(e[0] ** 2 + e[1] ** 2 + e[2] ** 2), euler_rad=state.euler_rad,
+            euler_cmd_rad=cmd.euler_cmd_rad, u1_n=cmd.u1_n, u2_nm=cmd.u2_nm, mass_hat_kg=mass,
+            d_hat_f_n=d_hat, sigma1=cmd.sigma1, sigma2=cmd.sigma2, motor_cmd=controls, armed=self.armed,
+            mode=self.mode, state_source=self.state_source,
+        )  # fmt: skip
+
+    def take_telemetry(self) -> list[schema.Telemetry]:
+        out, self.telemetry = self.telemetry, []
+        return out
+
+
+def _make_estimator(setup: Setup, state_source: str) -> Any:
+    if state_source == "truth":
+        return TruthFromLink()
+    from firmware_bridge.estimation import make_estimator
+
+    return make_estimator(setup)
+
+
+class TruthFromLink:
+    """``--state-source truth``: the state is the plant's ODOMETRY (float) or HIL_STATE_QUATERNION."""
+
+    def __init__(self) -> None:
+        self._truth: codec.TruthSample | None = None
+
+    def reset(self) -> None:
+        self._truth = None
+
+    def update_imu(self, imu: Any, dt_s: float) -> None:
+        return None
+
+    def update_gps(self, gps: Any) -> None:
+        return None
+
+    def update_truth_sample(self, truth: codec.TruthSample, *, coarse: bool = False) -> None:
+        self._truth = truth
+
+    def estimate(self) -> TruthEstimate:
+        t = self._truth
+        if t is None:
+            return TruthEstimate((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+        return TruthEstimate(t.pos_enu_m, t.vel_enu_mps, frames.quat_to_euler(t.q_wxyz), t.omega_body_rad_s)
+
+
+@dataclass(frozen=True, slots=True)
+class TruthEstimate:
+    pos_enu_m: tuple[float, float, float]
+    vel_enu_mps: tuple[float, float, float]
+    euler_rad: tuple[float, float, float]
+    omega_body_rad_s: tuple[float, float, float]

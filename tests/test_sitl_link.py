@@ -1,0 +1,152 @@
+"""SITL over MAVLink: `quav plant` and `quav controller` as two real processes in lockstep over TCP."""
+
+from __future__ import annotations
+
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from firmware_bridge.loopback import fly_loopback
+from quav_sitl.params import load_setup
+from quav_sitl.recording import read_csv_recording
+
+SCENARIO = "sitl-time-varying"
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _plant(port: int, *args: str) -> subprocess.Popen:
+    cmd = [
+        sys.executable,
+        "-m",
+        "quav_sitl",
+        "--port",
+        str(port),
+        "--no-truth",
+        "--scenario",
+        SCENARIO,
+        *args,
+    ]
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _controller(port: int, *args: str) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "firmware_bridge", "--port", str(port), "--no-telemetry", "--scenario", SCENARIO,
+           *args]  # fmt: skip
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _finish(*procs: subprocess.Popen, timeout: float = 60) -> list[str]:
+    errs = []
+    for proc in procs:
+        try:
+            _, err = proc.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            _, err = proc.communicate()
+            raise AssertionError(f"process did not finish: {err[-2000:]}") from None
+        assert proc.returncode == 0, err[-2000:]
+        errs.append(err)
+    return errs
+
+
+def _wait_rows(path: Path, rows: int, timeout_s: float = 60) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if path.exists() and len(read_csv_recording(path)) >= rows:
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"{path} did not reach {rows} rows")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("order", ["plant-first", "controller-first"])
+def test_sitl_equals_the_in_process_run_bit_for_bit(order: str, tmp_path: Path) -> None:
+    duration = "4"
+    port = _free_port()
+    truth = tmp_path / "truth.csv"
+    plant_args = ("--duration", duration, "--record", str(truth))
+    ctrl_args = ("--duration", duration, "--state-source", "truth")
+    if order == "plant-first":
+        plant = _plant(port, *plant_args)
+        time.sleep(0.3)  # a delay in the start order, not synchronisation: the result must not depend on it
+        ctrl = _controller(port, *ctrl_args)
+    else:
+        ctrl = _controller(port, *ctrl_args)
+        time.sleep(0.8)  # the controller retries until the plant listens
+        plant = _plant(port, *plant_args)
+    _finish(plant, ctrl)
+    sitl = read_csv_recording(truth)
+    reference = fly_loopback(load_setup(SCENARIO, overrides={"duration_s": 4.0}), state_source="truth")
+    assert len(sitl) == len(reference.truth["t_us"]) == 201
+    assert np.array_equal(sitl.data["t_us"], reference.truth["t_us"])
+    for name in ("pos_enu_m", "vel_enu_mps", "euler_rad"):
+        for k in range(3):
+            assert np.array_equal(sitl.data[f"{name}_{k}"], reference.truth[name][:, k]), (
+                f"{name}_{k} differs"
+            )
+
+
+@pytest.mark.slow
+def test_controller_killed_mid_flight_then_a_new_one_resumes_and_holds(tmp_path: Path) -> None:
+    port = _free_port()
+    truth = tmp_path / "truth.csv"
+    plant = _plant(port, "--duration", "8", "--record", str(truth))
+    first = _controller(port, "--state-source", "truth")
+    try:
+        _wait_rows(truth, 100)  # 2 s of sim time flown
+        first.send_signal(signal.SIGKILL)
+        first.wait(timeout=10)
+        flown = len(read_csv_recording(truth))
+        time.sleep(0.5)
+        assert len(read_csv_recording(truth)) <= flown + 1  # the plant waits: no sim time without answers
+        held_at = read_csv_recording(truth)
+        second = _controller(port, "--state-source", "truth", "--duration", "8")
+        errs = _finish(plant, second)
+    finally:
+        for proc in (plant, first):
+            if proc.poll() is None:
+                proc.kill()
+    rec = read_csv_recording(truth)
+    assert rec.data["t_us"][-1] == 8_000_000
+    join = len(held_at) - 1
+    p0 = np.array([held_at.data[f"pos_enu_m_{k}"][join] for k in range(3)])
+    p_end = np.array([rec.data[f"pos_enu_m_{k}"][-1] for k in range(3)])
+    assert np.linalg.norm(p_end - p0) < 0.3  # AUTO.LOITER where it took over
+    assert rec.data["pos_enu_m_2"][join:].min() > 1.0  # never fell
+    assert "'joined_in_flight': 1" in errs[1]
+
+
+@pytest.mark.slow
+def test_plant_killed_then_restarted_controller_reconnects_and_reinitialises(tmp_path: Path) -> None:
+    port = _free_port()
+    truth1, truth2 = tmp_path / "t1.csv", tmp_path / "t2.csv"
+    ctrl = _controller(port, "--state-source", "truth")
+    plant = _plant(port, "--record", str(truth1))
+    try:
+        _wait_rows(truth1, 50)
+        plant.send_signal(signal.SIGKILL)
+        plant.wait(timeout=10)
+        time.sleep(0.5)
+        assert ctrl.poll() is None  # the controller waits, it does not die
+        plant = _plant(port, "--duration", "3", "--record", str(truth2))
+        _finish(plant)
+    finally:
+        if plant.poll() is None:
+            plant.kill()
+    ctrl.send_signal(signal.SIGINT)
+    (err,) = _finish(ctrl, timeout=5)
+    assert "'runs': 2" in err  # re-initialised on the new run's reset bit
+    rec = read_csv_recording(truth2)
+    assert rec.data["t_us"][-1] == 3_000_000
+    assert abs(rec.data["pos_enu_m_2"][-1] - 2.3) < 0.1  # flying the spiral's climb again from t = 0
