@@ -21,12 +21,13 @@ from collections import Counter
 from dataclasses import dataclass
 from typing import Any
 
+from pymavlink.dialects.v20 import common as mavlink
+
 from firmware_bridge.control import make_controller
 from firmware_bridge.control.allocation import Allocator
 from firmware_bridge.control.attitude_model import euler_rates
 from firmware_bridge.control.protocol import ControlCommand, ReferencePoint, VehicleState
 from firmware_bridge.trajectories import from_params
-from pymavlink.dialects.v20 import common as mavlink
 from quav_sitl import frames, schema
 from quav_sitl.params import Setup
 from quav_sitl.sitl import codec
