@@ -88,18 +88,25 @@ class FlightSoftware:
         self.last_state: VehicleState | None = None
         self.telemetry: list[schema.Telemetry] = []  # produced, not yet taken by the shell
         self._tick_messages: list[Any] = []  # GPS and truth of the tick whose HIL_SENSOR is to come
+        self._have_odometry = False
+        self._run_announced = False
+        self._truth_after_sensor = False
+        self._deferred_sensor: Any = None
+        self._last_sensor_us = -1
 
     # ------------------------------------------------------------------ link
 
     def hello(self) -> bytes:
-        """What the controller sends on connecting: HEARTBEAT and the message intervals it wants."""
+        """What the controller sends on connecting: HEARTBEAT and the message intervals it wants.
+
+        With truth it asks for ODOMETRY (float truth) every tick and, once ODOMETRY comes, stops
+        HIL_STATE_QUATERNION (coarse); a simulator that has no ODOMETRY keeps sending #115, which is
+        then used. With the estimator it needs no truth at all.
+        """
         out = codec.encode_heartbeat(self.mav)
-        if self.state_source == "truth":  # precise float truth every tick; #115 is not needed
-            out += codec.encode_message_interval(self.mav, codec.MSG_ODOMETRY, self.tick_us)
-            out += codec.encode_message_interval(self.mav, codec.MSG_HIL_STATE_QUATERNION, -1)
-        else:  # the estimator flies on HIL_SENSOR / HIL_GPS; truth is not needed at all
-            out += codec.encode_message_interval(self.mav, codec.MSG_HIL_STATE_QUATERNION, -1)
-        return out
+        if self.state_source == "truth":
+            return out + codec.encode_message_interval(self.mav, codec.MSG_ODOMETRY, self.tick_us)
+        return out + codec.encode_message_interval(self.mav, codec.MSG_HIL_STATE_QUATERNION, -1)
 
     @property
     def tick_us(self) -> int:
@@ -108,17 +115,32 @@ class FlightSoftware:
     def on_connect(self) -> bytes:
         """A new connection: the plant will (re)send the pending tick; start from it afresh."""
         self.started = False
+        self._have_odometry = False
+        self._run_announced = False
+        self._truth_after_sensor = False
+        self._deferred_sensor = None
         return self.hello()
 
     def handle(self, msg: Any) -> bytes:
         """One message from the simulator; the bytes to send back (an actuator message, or nothing)."""
         msg_id = msg.get_msgId()
         if msg_id == codec.MSG_HIL_SENSOR:
+            if self._truth_after_sensor:
+                self._deferred_sensor = msg  # answered when this tick's truth comes
+                return b""
             return self._on_sensor(msg)
         if msg_id in (codec.MSG_HIL_GPS, codec.MSG_ODOMETRY, codec.MSG_HIL_STATE_QUATERNION):
             self._tick_messages.append(msg)  # used when the tick's HIL_SENSOR (its last message) comes
+            out = b""
+            if msg_id == codec.MSG_ODOMETRY and not self._have_odometry:
+                self._have_odometry = True
+                out = codec.encode_message_interval(self.mav, codec.MSG_HIL_STATE_QUATERNION, -1)
+            if msg_id != codec.MSG_HIL_GPS and self.state_source == "truth":
+                out += self._truth_order(msg)
+            return out
         elif msg_id == mavlink.MAVLINK_MSG_ID_NAMED_VALUE_INT and msg.name == codec.RUN_ID_NAME:
             self.run_id = msg.value
+            self._run_announced = True
         elif msg_id != mavlink.MAVLINK_MSG_ID_COMMAND_ACK:
             self.counters["ignored_messages"] += 1
         return b""
@@ -127,19 +149,20 @@ class FlightSoftware:
 
     def _on_sensor(self, msg: Any) -> bytes:
         imu = codec.decode_sensor(msg)
+        self._last_sensor_us = imu.t_us
         reset = bool(msg.fields_updated & codec.FIELDS_RESET)
         t_s = imu.t_us / 1e6
-        if reset:
-            self._start_run()
+        if reset or (not self.started and not self._run_announced):
+            self._start_run()  # a new run; also a simulator without our run protocol: its first tick
+        joining = not self.started  # first tick of a connection to a run in progress
         for earlier in self._tick_messages:
             self._apply(earlier)
         self._tick_messages.clear()
         self.estimator.update_imu(imu, self.dt_s)
         est = self.estimator.estimate()
-        if not self.started:
+        if joining:
             self.started = True
-            if not reset:
-                self._join_in_flight(est)
+            self._join_in_flight(est)
         state = VehicleState(
             t_s, est.pos_enu_m, est.vel_enu_mps, est.euler_rad,
             euler_rates(est.euler_rad[0], est.euler_rad[1], est.omega_body_rad_s), est.omega_body_rad_s,
@@ -157,13 +180,31 @@ class FlightSoftware:
         self.tick += 1
         return codec.encode_actuators(self.mav, imu.t_us, controls, armed=self.armed)
 
+    def _truth_order(self, msg: Any) -> bytes:
+        """Our plant sends a tick's truth before its HIL_SENSOR. A simulator that sends it after (as
+        PX4-convention simulators may) is detected by a truth message for the tick just answered; from
+        then on each HIL_SENSOR waits for its tick's truth, so that the controller never flies on a
+        tick-old state."""
+        deferred = self._deferred_sensor
+        if deferred is not None and msg.time_usec == deferred.time_usec:
+            self._deferred_sensor = None
+            return self._on_sensor(deferred)
+        if (
+            not self._truth_after_sensor
+            and self.last_state is not None
+            and msg.time_usec == self._last_sensor_us
+        ):
+            self._truth_after_sensor = True
+            self.counters["truth_after_sensor"] += 1
+        return b""
+
     def _apply(self, msg: Any) -> None:
         msg_id = msg.get_msgId()
         if msg_id == codec.MSG_HIL_GPS:
             self.estimator.update_gps(codec.decode_gps(msg))
         elif msg_id == codec.MSG_ODOMETRY:
             self.estimator.update_truth_sample(codec.decode_odometry(msg))
-        else:
+        elif not self._have_odometry:  # HIL_STATE_QUATERNION: only while no ODOMETRY comes
             self.estimator.update_truth_sample(codec.decode_state_quaternion(msg, frames.ZURICH), coarse=True)
 
     def _start_run(self) -> None:

@@ -168,6 +168,7 @@ def serve(config: PlantConfig, *, stop: threading.Event, session: Any = None) ->
     stalls = 0
     logged_kinds: set[str] = set()
     sink.maybe_emit()
+    ticks, first_answer = 0, time.monotonic()
     try:
         while not stop.is_set():
             if config.max_runtime_s is not None and time.monotonic() - started > config.max_runtime_s:
@@ -209,6 +210,9 @@ def serve(config: PlantConfig, *, stop: threading.Event, session: Any = None) ->
                 reply = core.handle(msg)
                 if core.answered != before:
                     sink.maybe_emit()  # the tick just integrated
+                    if not ticks:
+                        first_answer = time.monotonic()
+                    ticks += 1
                 if core.run_over:
                     if config.repeat and core.runs >= config.repeat:
                         log.info("run %d flown (%.1f s of sim time)", core.run_id, core.plant.t_s)
@@ -241,6 +245,11 @@ def serve(config: PlantConfig, *, stop: threading.Event, session: Any = None) ->
             client.close()
         server.close()
         sink.close()
+        if ticks:
+            wall = time.monotonic() - first_answer
+            log.info(
+                "flew %d ticks in %.3f s of wall time (%.0f ticks/s)", ticks, wall, ticks / max(wall, 1e-9)
+            )
         counts = Counter(core.counters) + Counter(parser.rejected)
         counts["stalls"] = stalls
         log.info(
