@@ -103,11 +103,11 @@ def _raw_controller(port: int) -> None:
 def _raw(ticks: int) -> float:
     port = _free_port()
     me = os.path.abspath(__file__)
-    plant = subprocess.Popen([sys.executable, me, "--role", "raw-plant", "--port", str(port), "--ticks", str(ticks)],
-                             stdout=subprocess.PIPE, text=True)  # fmt: skip
+    role = [sys.executable, me, "--port", str(port), "--role"]
+    plant = subprocess.Popen([*role, "raw-plant", "--ticks", str(ticks)], stdout=subprocess.PIPE, text=True)
     assert plant.stdout is not None
     assert plant.stdout.readline().strip() == "ready"
-    ctrl = subprocess.Popen([sys.executable, me, "--role", "raw-controller", "--port", str(port)])
+    ctrl = subprocess.Popen([*role, "raw-controller"])
     out, _ = plant.communicate(timeout=600)
     ctrl.wait(timeout=30)
     return float(out.split()[-1])
