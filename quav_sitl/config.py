@@ -246,11 +246,19 @@ def overrides_to_mapping(items: list[str] | tuple[str, ...]) -> dict[str, Any]:
 
 
 def merge(base: Mapping[str, Any], top: Mapping[str, Any]) -> dict[str, Any]:
-    """Deep-merge two mappings: tables merge key by key, anything else in ``top`` replaces ``base``."""
+    """Deep-merge two mappings: tables merge key by key, anything else in ``top`` replaces ``base``.
+
+    A table whose ``kind`` changes (``--set disturbance.force_n.kind=none``) replaces the old table
+    instead: the old kind's keys would not belong to the new one.
+    """
     result = dict(base)
     for key, value in top.items():
-        if isinstance(value, Mapping) and isinstance(result.get(key), Mapping):
-            result[key] = merge(result[key], value)
+        below = result.get(key)
+        same_kind = not isinstance(value, Mapping) or "kind" not in value or (
+            isinstance(below, Mapping) and below.get("kind") == value["kind"]
+        )
+        if isinstance(value, Mapping) and isinstance(below, Mapping) and same_kind:
+            result[key] = merge(below, value)
         else:
             result[key] = value
     return result

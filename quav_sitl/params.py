@@ -373,6 +373,10 @@ class Rates:
     def __post_init__(self) -> None:
         for name in ("physics_hz", "control_hz", "telemetry_hz", "gps_hz"):
             _positive(name, getattr(self, name))
+        if 1_000_000 % self.physics_hz:
+            raise InvalidValue(
+                "physics_hz", f"{self.physics_hz} Hz does not divide 1000000 (sim time counts whole µs)"
+            )
         pairs = (("control_hz", "physics_hz"), ("telemetry_hz", "control_hz"), ("gps_hz", "control_hz"))
         for small, big in pairs:
             a, b = getattr(self, small), getattr(self, big)

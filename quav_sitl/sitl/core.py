@@ -24,7 +24,7 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink
 
 from quav_sitl.params import Setup
-from quav_sitl.physics import Plant, RotorCommand, WrenchCommand, rotor_command_from_controls
+from quav_sitl.physics import Plant, RotorCommand, rotor_command_from_controls
 from quav_sitl.physics.plant import Truth
 from quav_sitl.sitl import codec
 
@@ -120,7 +120,7 @@ class SimulatorCore:
         decoded = codec.decode_actuators(msg, 4 if self.wrench else self.n_motors)
         if decoded is None:
             self.counters["invalid_controls"] += 1
-            self.plant.advance_tick(self._held_command())
+            self.plant.advance_tick(self.plant.last_command)
         else:
             controls, armed = decoded
             self.plant.advance_tick(self._command(controls, armed))
@@ -130,13 +130,7 @@ class SimulatorCore:
         self.pending = self._tick_bytes()
         return self.pending
 
-    def _held_command(self) -> RotorCommand | WrenchCommand:
-        act = self.plant._act  # the last valid actuation, as the plant holds it
-        if self.wrench:
-            return WrenchCommand(thrust_n=act[0], torque_body_nm=(act[1], act[2], act[3]))
-        return RotorCommand(voltage_v=act)
-
-    def _command(self, controls: tuple[float, ...], armed: bool) -> RotorCommand | WrenchCommand:
+    def _command(self, controls: tuple[float, ...], armed: bool) -> RotorCommand:
         if self.wrench:
             raise NotImplementedError("the ideal-wrench (paper) mode runs in process only (DESIGN.md §4)")
         if not armed:

@@ -1,0 +1,96 @@
+"""Plant speed: one RK4 step, one 250 Hz sensor tick, and the batched plant. Prints one JSON object.
+
+    .venv/bin/python benchmarks/plant_step.py [--quick]
+
+- ``rk4_step_us_median``: one 1 kHz rotor-model physics step of one vehicle (`Plant.step_physics`);
+- ``sensor_tick_us_median``: one 250 Hz tick as the SITL plant runs it: `Plant.advance_tick` (four RK4
+  steps) plus `Plant.sensors()` (HIL_SENSOR contents, realistic noise);
+- ``batched_vehicle_steps_per_s``: vehicle-steps per second of `BatchedPlant.step_physics`, N = 1, 64, 1024.
+
+Measured on ``sitl-time-varying`` (every term active: rotors, eq. 62 force, scaled eq. 63 torque through
+W⁻ᵀ, realistic noise) and, for the tick, also on ``hover`` (no disturbance).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+
+import numpy as np
+
+from quav_sitl.params import load_setup
+from quav_sitl.physics import BatchedPlant, Plant, rotor_command_for_wrench
+
+
+def _median_us(fn, n: int) -> float:
+    samples = []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        fn()
+        samples.append(time.perf_counter() - t0)
+    return statistics.median(samples) * 1e6
+
+
+def _hover_cmd(setup):
+    mass = setup.scenario.mass.mass_at(0.0)
+    return rotor_command_for_wrench(setup.vehicle, mass * setup.vehicle.gravity_mps2, (0.002, -0.001, 0.001))
+
+
+def main(*, quick: bool = False) -> dict[str, object]:
+    n = 500 if quick else 5000
+    out: dict[str, object] = {}
+    setup = load_setup("sitl-time-varying")
+    plant = Plant(setup)
+    cmd = _hover_cmd(setup)
+    plant.advance_tick(cmd)
+    out["rk4_step_us_median"] = round(_median_us(plant.step_physics, n), 2)
+
+    def tick(p: Plant = plant) -> None:
+        p.advance_tick(cmd)
+        p.sensors()
+
+    out["sensor_tick_us_median"] = round(_median_us(tick, n), 2)
+    hover = load_setup("hover")
+    hplant = Plant(hover)
+    hcmd = _hover_cmd(hover)
+
+    def htick(p: Plant = hplant) -> None:
+        p.advance_tick(hcmd)
+        p.sensors()
+
+    out["sensor_tick_us_median_hover"] = round(_median_us(htick, n), 2)
+    rates: dict[str, float] = {}
+    for count in (1, 64, 1024):
+        batch = BatchedPlant(setup, count)
+        c = np.tile(np.array(cmd.voltage_v)[:, None], (1, count))
+        steps = max(50, (200 if quick else 2000) // max(1, count // 64))
+        batch.step_physics(c)
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            batch.step_physics(c)
+        rates[str(count)] = round(count * steps / (time.perf_counter() - t0))
+    out["batched_vehicle_steps_per_s"] = rates
+    out["scenario"] = "sitl-time-varying"
+    out["machine"] = {
+        "platform": platform.platform(),
+        "processor": platform.processor() or platform.machine(),
+        "cpus": os.cpu_count(),
+    }
+    out["python"] = {
+        "version": sys.version.split()[0],
+        "implementation": platform.python_implementation(),
+        "numpy": np.__version__,
+    }
+    return out
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="fewer repetitions")
+    args = parser.parse_args()
+    print(json.dumps(main(quick=args.quick)))
