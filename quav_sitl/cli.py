@@ -83,16 +83,20 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
     Subcommand(
         "simulate",
         "plant + controller in one process, as fast as possible",
-        "Fly a scenario in process (no sockets) and write the run as .npz or .csv.",
-        None,
+        "Fly a scenario in process (no sockets) and write the run as .npz or .csv. Paper mode hands the "
+        "exact state to the controller at 4 kHz; realistic mode passes every message through the same "
+        "MAVLink encoding as SITL.",
+        "firmware_bridge.simulate",
         4,
+        zenoh=False,
     ),
     Subcommand(
         "paper",
         "reproduce the paper's figures and metric tables",
         "Fly the paper's scenarios with SMC, PID and SE(3) and write Figs. 7-16 and metric tables.",
-        None,
+        "firmware_bridge.paper",
         4,
+        zenoh=False,
     ),
     Subcommand(
         "dataset",
@@ -100,6 +104,7 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         "Fly scenarios (with randomised variants) in process and write 50 Hz recordings for training.",
         None,
         7,
+        zenoh=False,
     ),
     Subcommand(
         "record",
@@ -117,6 +122,8 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         "baselines, and write the artifact and report.",
         None,
         7,
+        instance=False,
+        zenoh=False,
     ),
     Subcommand(
         "alerts",

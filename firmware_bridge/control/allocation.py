@@ -1,0 +1,117 @@
+"""Control allocation: a wrench [U1, τx, τy, τz] to motor commands in [0, 1] (realistic mode).
+
+Inverse mixing from the rotor geometry (`Vehicle.allocation_matrix`, eqs. 10–11 generalised; its
+Moore–Penrose inverse), with strict priority saturation:
+
+1. the collective thrust U1, clipped into what the rotors can give together;
+2. roll and pitch torque, scaled down (direction kept) until every rotor thrust fits;
+3. yaw torque, scaled down last — yaw authority is the weakest (κ = c/b ≈ 0.03 m against l = 0.5 m)
+   and the first to give way, as in PX4's mixer.
+
+Rotor thrusts become commands by inverting the motor model's steady state: ω = √(F/b) (eq. 9), then
+the voltage u = kr·ω + (ρ/kr)·c·ω² that holds ω in eq. 8 (``command = "voltage"``: control = u/u_max)
+or control = ω/ω_max (``command = "speed"``). ``controls[i]`` drives rotor ``motor_order[i]``.
+Scalar Python: n is small and this runs every control tick.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from firmware_bridge.control.protocol import Vec3
+from quav_sitl.params import Vehicle
+
+
+@dataclass(frozen=True, slots=True)
+class Allocation:
+    """The result of one allocation. ``thrusts_n`` is indexed as `Vehicle.rotors`."""
+
+    controls: tuple[float, ...]
+    thrusts_n: tuple[float, ...]
+    wrench: tuple[float, float, float, float]  # what the thrusts produce: U1, τx, τy, τz
+    thrust_saturated: bool
+    roll_pitch_saturated: bool
+    yaw_saturated: bool
+
+    @property
+    def saturated(self) -> bool:
+        return self.thrust_saturated or self.roll_pitch_saturated or self.yaw_saturated
+
+
+def _max_scale(base: list[float], direction: list[float], lo: float, hi: float) -> float:
+    """The largest k in [0, 1] with lo ≤ base + k·direction ≤ hi componentwise (base inside)."""
+    k = 1.0
+    for b, d in zip(base, direction, strict=True):
+        if d > 1e-15:
+            k = min(k, (hi - b) / d)
+        elif d < -1e-15:
+            k = min(k, (lo - b) / d)
+    return max(0.0, k)
+
+
+class Allocator:
+    """Inverse mixing with priority saturation for one vehicle."""
+
+    def __init__(self, vehicle: Vehicle) -> None:
+        self.vehicle = vehicle
+        a = vehicle.allocation_matrix()
+        self.matrix = a
+        pinv = np.linalg.pinv(a)
+        self.n = a.shape[1]
+        self.m_t = [float(v) for v in pinv[:, 0]]
+        self.m_x = [float(v) for v in pinv[:, 1]]
+        self.m_y = [float(v) for v in pinv[:, 2]]
+        self.m_z = [float(v) for v in pinv[:, 3]]
+        self.rows = [[float(v) for v in row] for row in a]
+        motor = vehicle.motor
+        self.b = motor.thrust_coeff_n_per_rad2_s2
+        self.c = motor.drag_coeff_nm_per_rad2_s2
+        self.kr = motor.torque_constant_nm_per_a
+        self.rho = motor.resistance_ohm
+        self.u_max = motor.voltage_max_v
+        self.w_min, self.w_max = motor.speed_min_rad_s, motor.speed_max_rad_s
+        self.f_min = self.b * self.w_min**2
+        self.f_max = self.b * self.w_max**2
+        self.by_voltage = vehicle.actuators.command == "voltage"
+        self.order = vehicle.actuators.motor_order
+        # U1 range for which the thrust-only distribution fits
+        t_hi = min(self.f_max / m for m in self.m_t if m > 0)
+        t_lo = max((self.f_min / m for m in self.m_t if m > 0), default=0.0)
+        self.thrust_range_n = (t_lo, t_hi)
+
+    def control_for_thrust(self, thrust_n: float) -> float:
+        """Invert the motor steady state: the control in [0, 1] that holds a rotor thrust."""
+        w = math.sqrt(max(thrust_n, 0.0) / self.b)  # (eq. 9)
+        if self.by_voltage:
+            u = self.kr * w + self.rho / self.kr * self.c * w * w  # (eq. 8), ω̇ = 0
+            return min(max(u / self.u_max, 0.0), 1.0)
+        return min(max(w / self.w_max, 0.0), 1.0)
+
+    def allocate(self, thrust_n: float, torque_flu_nm: Vec3) -> Allocation:
+        lo, hi = self.f_min, self.f_max
+        t_lo, t_hi = self.thrust_range_n
+        u1 = thrust_n if math.isfinite(thrust_n) else 0.0
+        thrust_sat = not t_lo <= u1 <= t_hi
+        u1 = min(max(u1, t_lo), t_hi)
+        tx, ty, tz = (v if math.isfinite(v) else 0.0 for v in torque_flu_nm)
+        forces = [m * u1 for m in self.m_t]
+        rp = [mx * tx + my * ty for mx, my in zip(self.m_x, self.m_y, strict=True)]
+        k_rp = _max_scale(forces, rp, lo, hi)
+        forces = [f + k_rp * d for f, d in zip(forces, rp, strict=True)]
+        yaw = [m * tz for m in self.m_z]
+        k_y = _max_scale(forces, yaw, lo, hi)
+        forces = [min(max(f + k_y * d, lo), hi) for f, d in zip(forces, yaw, strict=True)]
+        rows = self.rows
+        wrench = tuple(sum(r[i] * forces[i] for i in range(self.n)) for r in rows)
+        controls = tuple(self.control_for_thrust(forces[self.order[i]]) for i in range(self.n))
+        return Allocation(
+            controls=controls,
+            thrusts_n=tuple(forces),
+            wrench=wrench,  # type: ignore[arg-type]
+            thrust_saturated=thrust_sat,
+            roll_pitch_saturated=k_rp < 1.0 - 1e-12,
+            yaw_saturated=k_y < 1.0 - 1e-12,
+        )
