@@ -86,6 +86,8 @@ class FlightSoftware:
         self.last_command: ControlCommand | None = None
         self.last_controls: tuple[float, ...] = (0.0,) * self.n_motors
         self.last_state: VehicleState | None = None
+        self.last_reference: ReferencePoint | None = None
+        self.last_allocation: Any = None
         self.telemetry: list[schema.Telemetry] = []  # produced, not yet taken by the shell
         self._tick_messages: list[Any] = []  # GPS and truth of the tick whose HIL_SENSOR is to come
         self._have_odometry = False
@@ -170,11 +172,10 @@ class FlightSoftware:
         )  # fmt: skip
         ref = self.reference.sample(t_s)
         cmd = self.controller.update(state, ref)
-        if self.armed:
-            controls = self.allocator.allocate(cmd.u1_n, cmd.torque_flu_nm).controls
-        else:
-            controls = (0.0,) * self.n_motors
+        allocation = self.allocator.allocate(cmd.u1_n, cmd.torque_flu_nm)
+        controls = allocation.controls if self.armed else (0.0,) * self.n_motors
         self.last_command, self.last_controls, self.last_state = cmd, controls, state
+        self.last_reference, self.last_allocation = ref, allocation
         if self.tick % self.telemetry_every == 0:
             self.telemetry.append(self._telemetry(imu.t_us, state, ref, cmd, controls))
         self.tick += 1

@@ -205,11 +205,20 @@ def run_setup(
     record_every: int | None = None,
     link: StateLink | None = None,
     trajectory: Trajectory | None = None,
+    state_source: str = "truth",
 ) -> SimResult:
     """Fly ``setup`` in process; return the recording. ``controller`` is a name, an import path or an
     instance (then it must have been built for this setup's rate)."""
     sc = setup.scenario
     mode = sc.mode
+    if mode == "realistic" and link is None and trajectory is None and isinstance(controller, str):
+        # DESIGN.md §5: realistic runs pass through the same MAVLink encode/decode as SITL
+        from firmware_bridge.loopback import run_realistic
+
+        every = record_every if record_every is not None else 1
+        return run_realistic(
+            setup, controller=controller, state_source=state_source, duration_s=duration_s, record_every=every
+        )
     rates = sc.rates
     control_hz = rates.control_hz
     duration = sc.duration_s if duration_s is None else duration_s
