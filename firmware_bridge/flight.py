@@ -27,6 +27,7 @@ from firmware_bridge.control import make_controller
 from firmware_bridge.control.allocation import Allocator
 from firmware_bridge.control.attitude_model import euler_rates
 from firmware_bridge.control.protocol import ControlCommand, ReferencePoint, VehicleState
+from firmware_bridge.estimation import gps_input_from_message, imu_input_from_message, make_estimator
 from firmware_bridge.trajectories import from_params
 from quav_sitl import frames, schema
 from quav_sitl.params import Setup
@@ -75,7 +76,7 @@ class FlightSoftware:
         self.allocator = Allocator(setup.vehicle)
         self.n_motors = len(setup.vehicle.rotors)
         self.mav = codec.endpoint("controller", system_id=vehicle_id)
-        self.estimator = _make_estimator(setup, state_source)
+        self.estimator = make_estimator(state_source, home=frames.ZURICH)
         self.counters: Counter[str] = Counter()
         self.run_id = 0
         self.armed = False
@@ -150,17 +151,18 @@ class FlightSoftware:
     # ------------------------------------------------------------------ the tick
 
     def _on_sensor(self, msg: Any) -> bytes:
-        imu = codec.decode_sensor(msg)
-        self._last_sensor_us = imu.t_us
+        imu = imu_input_from_message(msg)
+        t_us = imu.time_usec
+        self._last_sensor_us = t_us
         reset = bool(msg.fields_updated & codec.FIELDS_RESET)
-        t_s = imu.t_us / 1e6
+        t_s = t_us / 1e6
         if reset or (not self.started and not self._run_announced):
             self._start_run()  # a new run; also a simulator without our run protocol: its first tick
         joining = not self.started  # first tick of a connection to a run in progress
+        self.estimator.update_imu(imu, self.dt_s)  # the Estimator protocol's order: IMU, then the tick's GPS
         for earlier in self._tick_messages:
             self._apply(earlier)
         self._tick_messages.clear()
-        self.estimator.update_imu(imu, self.dt_s)
         est = self.estimator.estimate()
         if joining:
             self.started = True
@@ -177,9 +179,9 @@ class FlightSoftware:
         self.last_command, self.last_controls, self.last_state = cmd, controls, state
         self.last_reference, self.last_allocation = ref, allocation
         if self.tick % self.telemetry_every == 0:
-            self.telemetry.append(self._telemetry(imu.t_us, state, ref, cmd, controls))
+            self.telemetry.append(self._telemetry(t_us, state, ref, cmd, controls))
         self.tick += 1
-        return codec.encode_actuators(self.mav, imu.t_us, controls, armed=self.armed)
+        return codec.encode_actuators(self.mav, t_us, controls, armed=self.armed)
 
     def _truth_order(self, msg: Any) -> bytes:
         """Our plant sends a tick's truth before its HIL_SENSOR. A simulator that sends it after (as
@@ -202,11 +204,17 @@ class FlightSoftware:
     def _apply(self, msg: Any) -> None:
         msg_id = msg.get_msgId()
         if msg_id == codec.MSG_HIL_GPS:
-            self.estimator.update_gps(codec.decode_gps(msg))
-        elif msg_id == codec.MSG_ODOMETRY:
-            self.estimator.update_truth_sample(codec.decode_odometry(msg))
+            self.estimator.update_gps(gps_input_from_message(msg))
+            return
+        if self.state_source != "truth":
+            return
+        if msg_id == codec.MSG_ODOMETRY:
+            truth = codec.decode_odometry(msg)
         elif not self._have_odometry:  # HIL_STATE_QUATERNION: only while no ODOMETRY comes
-            self.estimator.update_truth_sample(codec.decode_state_quaternion(msg, frames.ZURICH), coarse=True)
+            truth = codec.decode_state_quaternion(msg, frames.ZURICH)
+        else:
+            return
+        self.estimator.update_truth(truth.pos_enu_m, truth.vel_enu_mps, truth.q_wxyz, truth.omega_body_rad_s)
 
     def _start_run(self) -> None:
         sc = self.setup.scenario
@@ -262,44 +270,3 @@ class FlightSoftware:
     def take_telemetry(self) -> list[schema.Telemetry]:
         out, self.telemetry = self.telemetry, []
         return out
-
-
-def _make_estimator(setup: Setup, state_source: str) -> Any:
-    if state_source == "truth":
-        return TruthFromLink()
-    from firmware_bridge.estimation import make_estimator
-
-    return make_estimator(setup)
-
-
-class TruthFromLink:
-    """``--state-source truth``: the state is the plant's ODOMETRY (float) or HIL_STATE_QUATERNION."""
-
-    def __init__(self) -> None:
-        self._truth: codec.TruthSample | None = None
-
-    def reset(self) -> None:
-        self._truth = None
-
-    def update_imu(self, imu: Any, dt_s: float) -> None:
-        return None
-
-    def update_gps(self, gps: Any) -> None:
-        return None
-
-    def update_truth_sample(self, truth: codec.TruthSample, *, coarse: bool = False) -> None:
-        self._truth = truth
-
-    def estimate(self) -> TruthEstimate:
-        t = self._truth
-        if t is None:
-            return TruthEstimate((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
-        return TruthEstimate(t.pos_enu_m, t.vel_enu_mps, frames.quat_to_euler(t.q_wxyz), t.omega_body_rad_s)
-
-
-@dataclass(frozen=True, slots=True)
-class TruthEstimate:
-    pos_enu_m: tuple[float, float, float]
-    vel_enu_mps: tuple[float, float, float]
-    euler_rad: tuple[float, float, float]
-    omega_body_rad_s: tuple[float, float, float]

@@ -205,7 +205,7 @@ def run_setup(
     record_every: int | None = None,
     link: StateLink | None = None,
     trajectory: Trajectory | None = None,
-    state_source: str = "truth",
+    state_source: str = "estimate",
 ) -> SimResult:
     """Fly ``setup`` in process; return the recording. ``controller`` is a name, an import path or an
     instance (then it must have been built for this setup's rate)."""
@@ -345,6 +345,7 @@ def simulate(
     duration_s: float | None = None,
     record_every: int | None = None,
     out: str | os.PathLike[str] | None = None,
+    state_source: str = "estimate",
 ) -> SimResult:
     """Load ``scenario`` (a shipped name or a path) with ``--set``-style overrides (a nested mapping or
     ``"key=value"`` strings) and fly it; with ``out`` also write the run (``.npz`` or ``.csv``)."""
@@ -355,7 +356,13 @@ def simulate(
     else:
         mapping = overrides_to_mapping(list(overrides))
     setup = load_setup(scenario, overrides=mapping)
-    result = run_setup(setup, controller=controller, duration_s=duration_s, record_every=record_every)
+    result = run_setup(
+        setup,
+        controller=controller,
+        duration_s=duration_s,
+        record_every=record_every,
+        state_source=state_source,
+    )
     if out is not None:
         result.save(out)
     return result
@@ -371,6 +378,7 @@ class SimulateConfig:
 
     scenario: str = "paper-time-varying"
     controller: str = "smc"
+    state_source: str = "estimate"  # realistic mode: fly on the estimator, or on ODOMETRY truth
     out: str | None = None
     duration_s: float | None = None
     record_every: int | None = None
@@ -392,6 +400,7 @@ def main(config: SimulateConfig) -> int:
             overrides=config.scenario_overrides,
             duration_s=config.duration_s,
             record_every=config.record_every,
+            state_source=config.state_source,
         )
     except (ConfigError, ControllerSpecError, ValueError) as exc:
         log.error("%s", exc)
@@ -418,6 +427,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     sup = argparse.SUPPRESS
     parser.add_argument("--scenario", default=sup, help="scenario name or path (paper-time-varying)")
     parser.add_argument("--controller", default=sup, help="smc, pid, se3 or package.module:Class (smc)")
+    parser.add_argument(
+        "--state-source", choices=("estimate", "truth"), default=sup,
+        help="realistic mode: what the controller flies on (estimate); paper mode hands over the exact state",
+    )  # fmt: skip
     parser.add_argument("--out", default=sup, help="write the run to FILE.npz or FILE.csv")
     parser.add_argument("--record-every", type=int, default=sup, help="record every N-th control tick")
 

@@ -48,7 +48,7 @@ def test_paper_time_varying_smc_steady_state() -> None:
 @pytest.mark.slow
 def test_sitl_time_varying_smc_tracks_the_spiral() -> None:
     """Realistic mode, truth state, re-tuned gains: measured 1.1 / 1.1 / 1.6 cm per segment."""
-    result = simulate("sitl-time-varying", controller="smc")
+    result = simulate("sitl-time-varying", controller="smc", state_source="truth")
     assert _finite(result)
     rows = tracking_metrics(result)
     assert all(s["rms_m"] <= 0.025 for s in rows["segments"])
@@ -73,7 +73,13 @@ def test_controllers_scored_on_identical_inputs() -> None:
 
 @pytest.mark.parametrize("vehicle", ["paper-plus", "px4-quadx"])
 def test_realistic_short_run(vehicle: str) -> None:
-    result = simulate("sitl-time-varying", controller="smc", duration_s=3.0, overrides=[f"vehicle={vehicle}"])
+    result = simulate(
+        "sitl-time-varying",
+        controller="smc",
+        duration_s=3.0,
+        overrides=[f"vehicle={vehicle}"],
+        state_source="truth",
+    )
     assert result.metadata["vehicle"] == vehicle
     assert _finite(result)
     assert result.metadata["state_source"] == "truth"
@@ -183,7 +189,7 @@ def test_realistic_baselines_track_without_limit_cycles(controller: str) -> None
     """The realistic baseline tunings (gains/realistic.toml): steady state within 1.5 cm per segment
     (measured PID 0.55 / 1.10 / 0.95, SE(3) 0.23 / 0.24 / 0.32 cm) and no limit cycle at 0.9 kg
     (the under-damped tunings rang there at 0.5–1.6 N·m RMS torque; measured now ≈ 0.09)."""
-    result = simulate("sitl-time-varying", controller=controller)
+    result = simulate("sitl-time-varying", controller=controller, state_source="truth")
     assert _finite(result)
     row = tracking_metrics(result)
     assert all(s["rms_m"] <= 0.015 for s in row["segments"])

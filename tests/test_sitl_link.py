@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from firmware_bridge.loopback import fly_loopback
+from firmware_bridge.trajectories import from_params
 from quav_sitl.params import load_setup
 from quav_sitl.recording import read_csv_recording
 
@@ -70,13 +71,16 @@ def _wait_rows(path: Path, rows: int, timeout_s: float = 60) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("order", ["plant-first", "controller-first"])
-def test_sitl_equals_the_in_process_run_bit_for_bit(order: str, tmp_path: Path) -> None:
+@pytest.mark.parametrize(
+    ("order", "state_source"),
+    [("plant-first", "truth"), ("controller-first", "truth"), ("plant-first", "estimate")],
+)
+def test_sitl_equals_the_in_process_run_bit_for_bit(order: str, state_source: str, tmp_path: Path) -> None:
     duration = "4"
     port = _free_port()
     truth = tmp_path / "truth.csv"
     plant_args = ("--duration", duration, "--record", str(truth))
-    ctrl_args = ("--duration", duration, "--state-source", "truth")
+    ctrl_args = ("--duration", duration, "--state-source", state_source)
     if order == "plant-first":
         plant = _plant(port, *plant_args)
         time.sleep(0.3)  # a delay in the start order, not synchronisation: the result must not depend on it
@@ -87,7 +91,7 @@ def test_sitl_equals_the_in_process_run_bit_for_bit(order: str, tmp_path: Path) 
         plant = _plant(port, *plant_args)
     _finish(plant, ctrl)
     sitl = read_csv_recording(truth)
-    reference = fly_loopback(load_setup(SCENARIO, overrides={"duration_s": 4.0}), state_source="truth")
+    reference = fly_loopback(load_setup(SCENARIO, overrides={"duration_s": 4.0}), state_source=state_source)
     assert len(sitl) == len(reference.truth["t_us"]) == 201
     assert np.array_equal(sitl.data["t_us"], reference.truth["t_us"])
     for name in ("pos_enu_m", "vel_enu_mps", "euler_rad"):
@@ -150,3 +154,22 @@ def test_plant_killed_then_restarted_controller_reconnects_and_reinitialises(tmp
     rec = read_csv_recording(truth2)
     assert rec.data["t_us"][-1] == 3_000_000
     assert abs(rec.data["pos_enu_m_2"][-1] - 2.3) < 0.1  # flying the spiral's climb again from t = 0
+
+
+@pytest.mark.slow
+def test_estimator_flown_spiral_tracks_within_20_cm() -> None:
+    """Issue 5: `sitl-time-varying` on the estimator with realistic noise, truth vs reference, excluding
+    the first 5 s and the 5 s after each mass step. (The loopback run is the SITL flight, bit for bit.)"""
+    setup = load_setup(SCENARIO)
+    run = fly_loopback(setup, state_source="estimate")
+    t = run.truth["t_s"]
+    traj = from_params(setup.scenario.reference)
+    ref = np.array([traj.sample(x).pos_enu_m for x in t])
+    err = np.linalg.norm(run.truth["pos_enu_m"] - ref, axis=1)
+    steady = (t > 5) & ~((t >= 20) & (t < 25)) & ~((t >= 40) & (t < 45))
+    rms = float(np.sqrt(np.mean(err[steady] ** 2)))
+    est = np.array([s.pos_enu_m for s in run.telemetry])
+    est_rms = float(np.sqrt(np.mean(np.sum((est - run.truth["pos_enu_m"][: len(est)]) ** 2, axis=1))))
+    print(f"steady-state tracking RMS {rms:.3f} m; estimator position RMS {est_rms:.3f} m")
+    assert rms <= 0.20
+    assert est_rms <= 0.20

@@ -202,42 +202,6 @@ class Parser:
 # ------------------------------------------------------------------------------ decoding (controller)
 
 
-def decode_sensor(msg: Any) -> ImuSample:
-    """HIL_SENSOR → `ImuSample` (the values as float32 made them). Groups not updated read as NaN."""
-    fields = msg.fields_updated
-    nan3 = (math.nan, math.nan, math.nan)
-    accel = (msg.xacc, msg.yacc, msg.zacc) if fields & FIELDS_ACCEL == FIELDS_ACCEL else nan3
-    gyro = (msg.xgyro, msg.ygyro, msg.zgyro) if fields & FIELDS_GYRO == FIELDS_GYRO else nan3
-    mag = (msg.xmag, msg.ymag, msg.zmag) if fields & FIELDS_MAG == FIELDS_MAG else nan3
-    baro = fields & FIELDS_BARO == FIELDS_BARO
-    return ImuSample(
-        t_us=msg.time_usec,
-        accel_frd_mps2=accel,
-        gyro_frd_rad_s=gyro,
-        mag_frd_gauss=mag,
-        abs_pressure_hpa=msg.abs_pressure if baro else math.nan,
-        diff_pressure_hpa=msg.diff_pressure,
-        pressure_alt_m=msg.pressure_alt if baro else math.nan,
-        temperature_c=msg.temperature if baro else math.nan,
-    )
-
-
-def decode_gps(msg: Any) -> GpsSample:
-    return GpsSample(
-        t_us=msg.time_usec,
-        lat_deg_e7=msg.lat,
-        lon_deg_e7=msg.lon,
-        alt_mm=msg.alt,
-        vel_ned_cm_s=(msg.vn, msg.ve, msg.vd),
-        ground_speed_cm_s=msg.vel,
-        cog_cdeg=msg.cog,
-        eph_cm=msg.eph,
-        epv_cm=msg.epv,
-        fix_type=msg.fix_type,
-        satellites_visible=msg.satellites_visible,
-    )
-
-
 @dataclass(frozen=True)
 class TruthSample:
     """Ground truth as the controller receives it (ENU/FLU, converted back from NED/FRD)."""
