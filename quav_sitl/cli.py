@@ -120,9 +120,10 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         "train the PSO-LSTM predictor and write its report",
         "Search LSTM hyper-parameters with PSO on a recording, train the best, score it against the "
         "baselines, and write the artifact and report.",
-        None,
+        "predictor_service.train",
         7,
         instance=False,
+        duration=False,
         zenoh=False,
     ),
     Subcommand(

@@ -1,0 +1,339 @@
+"""Datasets for the predictor: recordings → flights → splits → windows (DESIGN.md §7, §8).
+
+- A dataset is one or more CSV recordings (or directories of them) in the shared column schema. One
+  flight = one (vehicle, run_id); its rows are sorted by ``t_us``. Rows whose target or any available
+  feature column is not finite (e.g. a joined file's truth-only rows) are dropped, and a flight is cut
+  into segments where samples are missing (a gap longer than 1.5 sample intervals), so a window never
+  spans a gap. Every flight must share one sample interval (50 Hz for `quav dataset` and `quav record`).
+- The target is ``err_norm_m`` (‖P − P_d‖ from the controller's estimate); it is always input feature 0.
+- Splits (`Split`): `paper_split` cuts every flight chronologically (first 70 % train, last 30 % test);
+  `holdout_split` holds out whole flights. The training part never contains a test sample; a test part
+  may carry the samples just before it as input context (``score_from``), as a forecaster running
+  online has them, but only samples from ``score_from`` on are ever forecast targets.
+- `validation_split` takes the last part of every training series (time-ordered) for the PSO fitness.
+- `WindowSet` concatenates series and indexes windows by their origin t (the last input sample):
+  inputs ``t-L+1 .. t`` and targets ``t+1 .. t+H`` always lie inside one series.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import os
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import MappingProxyType
+
+import numpy as np
+
+from quav_sitl.recording import read_csv_recording
+
+__all__ = [
+    "FEATURE_SETS",
+    "MAX_LOOKBACK",
+    "TARGET",
+    "Flight",
+    "Series",
+    "Split",
+    "WindowSet",
+    "dataset_files",
+    "dataset_hash",
+    "holdout_split",
+    "load_flights",
+    "paper_split",
+    "validation_split",
+]
+
+TARGET = "err_norm_m"
+MAX_LOOKBACK = 100  # DESIGN.md §8's upper bound; evaluation origins start here for every model
+FEATURE_SETS: Mapping[str, tuple[str, ...]] = MappingProxyType(
+    {
+        "err_norm": (TARGET,),
+        "err": (TARGET, "err_enu_m_0", "err_enu_m_1", "err_enu_m_2"),
+        "err_vel": (
+            TARGET, "err_enu_m_0", "err_enu_m_1", "err_enu_m_2", "vel_enu_mps_0", "vel_enu_mps_1",
+            "vel_enu_mps_2",
+        ),
+        "err_mass": (TARGET, "err_enu_m_0", "err_enu_m_1", "err_enu_m_2", "mass_hat_kg", "u1_n"),
+    }
+)  # fmt: skip
+_ALL_FEATURES = tuple(dict.fromkeys(c for cols in FEATURE_SETS.values() for c in cols))
+
+
+@dataclass(frozen=True, eq=False)
+class Flight:
+    """One contiguous segment of one flight: equal-length numeric columns, sorted in time."""
+
+    vehicle: int
+    run_id: int
+    segment: int
+    source: str
+    t_s: np.ndarray
+    columns: Mapping[str, np.ndarray]
+
+    @property
+    def key(self) -> tuple[int, int, int]:
+        return (self.vehicle, self.run_id, self.segment)
+
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+
+@dataclass(frozen=True, eq=False)
+class Series:
+    """A stretch of one flight; windows forecast only targets at index >= ``score_from``."""
+
+    key: tuple[int, int, int]
+    columns: Mapping[str, np.ndarray]
+    score_from: int = 0
+
+    def __len__(self) -> int:
+        return len(self.columns[TARGET])
+
+    @property
+    def target(self) -> np.ndarray:
+        return self.columns[TARGET]
+
+    @property
+    def scored_target(self) -> np.ndarray:
+        return self.columns[TARGET][self.score_from :]
+
+    def matrix(self, features: Sequence[str]) -> np.ndarray:
+        missing = [f for f in features if f not in self.columns]
+        if missing:
+            raise ValueError(f"flight {self.key}: the dataset has no column {', '.join(missing)}")
+        return np.stack([self.columns[f] for f in features], axis=1)
+
+    def sliced(self, stop: int, *, score_from: int = 0) -> Series:
+        return Series(self.key, {k: v[:stop].copy() for k, v in self.columns.items()}, score_from)
+
+
+@dataclass(frozen=True)
+class Split:
+    name: str
+    train: tuple[Series, ...]
+    test: tuple[Series, ...]
+    description: str = ""
+
+
+def dataset_files(paths: Iterable[str | os.PathLike[str]]) -> list[Path]:
+    """The CSV files named by ``paths`` (directories expand to their ``*.csv``, sorted)."""
+    files: list[Path] = []
+    for item in paths:
+        path = Path(item)
+        if path.is_dir():
+            found = sorted(path.glob("*.csv"))
+            if not found:
+                raise ValueError(f"{path}: no .csv recordings in this directory")
+            files.extend(found)
+        elif path.is_file():
+            files.append(path)
+        else:
+            raise ValueError(f"{path}: no such file or directory")
+    if not files:
+        raise ValueError("no dataset files given")
+    return files
+
+
+def dataset_hash(files: Sequence[Path]) -> str:
+    """sha256 over the files' names and bytes, in the given order."""
+    digest = hashlib.sha256()
+    for path in files:
+        digest.update(path.name.encode() + b"\0")
+        digest.update(hashlib.sha256(path.read_bytes()).digest())
+    return digest.hexdigest()
+
+
+def _segments(t_us: np.ndarray, dt_us: float) -> list[slice]:
+    breaks = np.nonzero(np.diff(t_us) > 1.5 * dt_us)[0] + 1
+    edges = [0, *breaks.tolist(), len(t_us)]
+    return [slice(a, b) for a, b in itertools.pairwise(edges)]
+
+
+def load_flights(
+    paths: Iterable[str | os.PathLike[str]], *, min_samples: int = 2
+) -> tuple[list[Flight], float]:
+    """Read the recordings; returns the flight segments (in file order) and the sample interval in s."""
+    files = dataset_files(paths)
+    raw: list[tuple[str, int, int, np.ndarray, dict[str, np.ndarray]]] = []
+    shared: set[str] | None = None
+    for path in files:
+        rec = read_csv_recording(path)
+        for needed in ("vehicle", "run_id", "t_us", TARGET):
+            if needed not in rec.data:
+                raise ValueError(f"{path}: not a telemetry recording (no column '{needed}')")
+        present = {c for c in _ALL_FEATURES if c in rec.data}
+        shared = present if shared is None else shared & present
+        vehicle = np.asarray(rec.data["vehicle"], dtype=np.float64)
+        run_id = np.asarray(rec.data["run_id"], dtype=np.float64)
+        ok = np.isfinite(vehicle) & np.isfinite(run_id) & np.isfinite(rec.data["t_us"])
+        for v, r in sorted({(int(a), int(b)) for a, b in zip(vehicle[ok], run_id[ok], strict=True)}):
+            rows = ok & (vehicle == v) & (run_id == r)
+            cols = {c: np.asarray(rec.data[c], dtype=np.float64)[rows] for c in present}
+            raw.append((str(path), v, r, np.asarray(rec.data["t_us"], dtype=np.float64)[rows], cols))
+    assert shared is not None
+    for *_, cols in raw:  # a feature column is usable if finite wherever the target is
+        has_target = np.isfinite(cols[TARGET])
+        shared = {c for c in shared if np.all(np.isfinite(cols[c][has_target]))}
+    seen: set[tuple[int, int]] = set()
+    flights: list[Flight] = []
+    intervals: list[float] = []
+    staged: list[tuple[str, int, int, np.ndarray, dict[str, np.ndarray]]] = []
+    for source, v, r, t_us, cols in raw:
+        if (v, r) in seen:
+            raise ValueError(f"{source}: flight (vehicle {v}, run {r}) also appears in an earlier file")
+        seen.add((v, r))
+        cols = {c: cols[c] for c in sorted(shared)}
+        finite = np.isfinite(cols[TARGET])
+        order = np.argsort(t_us[finite], kind="stable")
+        t_sorted = t_us[finite][order]
+        if np.any(np.diff(t_sorted) == 0):
+            raise ValueError(f"{source}: flight (vehicle {v}, run {r}) has two samples with the same t_us")
+        cols = {c: a[finite][order] for c, a in cols.items()}
+        if len(t_sorted) >= 2:
+            intervals.append(float(np.median(np.diff(t_sorted))))
+        staged.append((source, v, r, t_sorted, cols))
+    if not intervals:
+        raise ValueError("the dataset has no flight with two or more valid samples")
+    dt_us = float(np.median(intervals))
+    for source, v, r, t_us, cols in staged:
+        if len(t_us) >= 2 and abs(float(np.median(np.diff(t_us))) - dt_us) > 0.01 * dt_us:
+            raise ValueError(
+                f"{source}: flight (vehicle {v}, run {r}) is sampled every "
+                f"{np.median(np.diff(t_us)) / 1e6:g} s, the others every {dt_us / 1e6:g} s"
+            )
+        for k, part in enumerate(_segments(t_us, dt_us)):
+            if part.stop - part.start >= min_samples:
+                flights.append(
+                    Flight(v, r, k, source, t_us[part] / 1e6, {c: a[part] for c, a in cols.items()})
+                )
+    if not flights:
+        raise ValueError(f"the dataset has no flight segment of at least {min_samples} samples")
+    return flights, dt_us / 1e6
+
+
+def _as_series(flight: Flight) -> Series:
+    return Series(flight.key, dict(flight.columns), 0)
+
+
+def paper_split(flights: Sequence[Flight], *, train_fraction: float = 0.7) -> Split:
+    """Per flight, the first ``train_fraction`` trains and the rest tests (DESIGN.md §3 item 15)."""
+    if not 0 < train_fraction < 1:
+        raise ValueError(f"train_fraction must be in (0, 1), got {train_fraction}")
+    train: list[Series] = []
+    test: list[Series] = []
+    for flight in flights:
+        n_train = round(train_fraction * len(flight))
+        series = _as_series(flight)
+        train.append(series.sliced(n_train))
+        test.append(Series(flight.key, {k: v.copy() for k, v in flight.columns.items()}, n_train))
+    return Split(
+        "paper",
+        tuple(train),
+        tuple(test),
+        f"every flight: first {train_fraction:.0%} train, last {1 - train_fraction:.0%} test",
+    )
+
+
+def holdout_split(
+    flights: Sequence[Flight], *, holdout_fraction: float = 0.3, rng: np.random.Generator
+) -> Split | None:
+    """Whole flights held out (all segments of a flight together); None with fewer than two flights."""
+    keys = sorted({(f.vehicle, f.run_id) for f in flights})
+    if len(keys) < 2:
+        return None
+    if not 0 < holdout_fraction < 1:
+        raise ValueError(f"holdout_fraction must be in (0, 1), got {holdout_fraction}")
+    n_out = min(len(keys) - 1, max(1, round(holdout_fraction * len(keys))))
+    held = {keys[i] for i in rng.permutation(len(keys))[:n_out]}
+    train = tuple(_as_series(f) for f in flights if (f.vehicle, f.run_id) not in held)
+    test = tuple(_as_series(f) for f in flights if (f.vehicle, f.run_id) in held)
+    names = ", ".join(f"v{v}/run{r}" for v, r in sorted(held))
+    return Split("held-out", train, test, f"{n_out} of {len(keys)} whole flights held out: {names}")
+
+
+def validation_split(train: Sequence[Series], *, fraction: float = 0.2) -> tuple[list[Series], list[Series]]:
+    """(fit, validation): per training series, the last ``fraction`` (in time) validates."""
+    if not 0 < fraction < 1:
+        raise ValueError(f"validation fraction must be in (0, 1), got {fraction}")
+    fit: list[Series] = []
+    val: list[Series] = []
+    for series in train:
+        n_fit = round((1 - fraction) * len(series))
+        fit.append(series.sliced(n_fit))
+        val.append(series.sliced(len(series), score_from=n_fit))
+    return fit, val
+
+
+@dataclass(frozen=True, eq=False)
+class WindowSet:
+    """Windows over several series, concatenated; ``origins`` index the last input sample of each."""
+
+    features: np.ndarray  # (M, F) float32, the series one after another
+    target: np.ndarray  # (M,) float64
+    row_series: np.ndarray  # (M,) which series each row came from
+    origins: np.ndarray  # (N,) int64 global row index of each window's origin
+    lookback: int
+    horizon: int
+    feature_names: tuple[str, ...] = field(default=())
+
+    @classmethod
+    def build(
+        cls,
+        series: Sequence[Series],
+        *,
+        features: Sequence[str],
+        lookback: int,
+        horizon: int,
+        min_origin: int = 0,
+    ) -> WindowSet:
+        """Every window whose inputs and targets lie in one series and whose targets are scored.
+
+        Origins t satisfy ``t >= lookback-1``, ``t >= score_from-1``, ``t >= min_origin`` and
+        ``t + horizon <= len-1``.
+        """
+        if lookback < 1 or horizon < 1:
+            raise ValueError(f"lookback and horizon must be >= 1, got {lookback}, {horizon}")
+        mats, targets, rows, origins = [], [], [], []
+        offset = 0
+        for k, s in enumerate(series):
+            n = len(s)
+            first = max(lookback - 1, s.score_from - 1, min_origin)
+            last = n - 1 - horizon
+            mats.append(s.matrix(features).astype(np.float32))
+            targets.append(np.asarray(s.target, dtype=np.float64))
+            rows.append(np.full(n, k, dtype=np.int64))
+            if last >= first:
+                origins.append(np.arange(first, last + 1, dtype=np.int64) + offset)
+            offset += n
+        if not mats:
+            raise ValueError("no series to make windows from")
+        return cls(
+            np.concatenate(mats),
+            np.concatenate(targets),
+            np.concatenate(rows),
+            np.concatenate(origins) if origins else np.zeros(0, dtype=np.int64),
+            lookback,
+            horizon,
+            tuple(features),
+        )
+
+    def __len__(self) -> int:
+        return len(self.origins)
+
+    def input_rows(self, index: np.ndarray | None = None) -> np.ndarray:
+        o = self.origins if index is None else self.origins[index]
+        return o[:, None] + np.arange(-self.lookback + 1, 1)
+
+    def target_rows(self, index: np.ndarray | None = None) -> np.ndarray:
+        o = self.origins if index is None else self.origins[index]
+        return o[:, None] + np.arange(1, self.horizon + 1)
+
+    def x(self, index: np.ndarray | None = None) -> np.ndarray:
+        """(N, lookback, F) float32 inputs."""
+        return self.features[self.input_rows(index)]
+
+    def y(self, index: np.ndarray | None = None) -> np.ndarray:
+        """(N, horizon) float64 targets."""
+        return self.target[self.target_rows(index)]
