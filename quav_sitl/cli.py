@@ -102,7 +102,7 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         "dataset",
         "recordings for training from in-process flights",
         "Fly scenarios (with randomised variants) in process and write 50 Hz recordings for training.",
-        None,
+        "firmware_bridge.dataset",
         7,
         zenoh=False,
     ),

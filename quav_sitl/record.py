@@ -57,7 +57,11 @@ class RecordConfig:
                 raise InvalidValue(name, f"must be >= 1, got {getattr(self, name)}")
 
 
-def _row(telemetry: schema.Telemetry | None, truth: schema.Truth | None) -> list[Any]:
+def joined_row(telemetry: schema.Telemetry | None, truth: schema.Truth | None) -> list[Any]:
+    """One row of `COLUMNS` from a telemetry and a truth sample of the same ``t_us`` (either may be None).
+
+    The one row builder of the shared format: `quav record` and `quav dataset` both write through it.
+    """
     if telemetry is not None:
         left = list(schema.flatten(telemetry))
     else:
@@ -93,7 +97,7 @@ class _RunFile:
             if not (complete or final or len(self.pending) > self.join_window):
                 return
             del self.pending[oldest]
-            self.writer.write_row(_row(telemetry, truth))
+            self.writer.write_row(joined_row(telemetry, truth))
             self.rows += 1
 
     def close(self) -> None:
