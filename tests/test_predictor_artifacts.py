@@ -163,15 +163,19 @@ def test_weights_of_another_model(artifact: Path, tmp_path: Path, trained: tuple
     )
 
 
-def test_load_default_says_when_no_model_is_shipped() -> None:
+def test_the_default_model_ships_small_and_forecasts_out_of_the_box() -> None:
+    """Issue 7 item 6: a fresh install forecasts with the packaged model (well under 1 MB)."""
+    import numpy as np
+
     from predictor_service.forecaster import default_model_dir
 
-    if (default_model_dir() / "card.json").is_file():
-        assert Predictor.load_default().horizon >= 1
-        return
-    with pytest.raises(ArtifactError) as info:
-        Predictor.load_default()
-    assert str(info.value) == (
-        f"{default_model_dir()}: no default model is shipped in this install (train one with `quav train` and "
-        "pass its model directory)"
-    )
+    folder = default_model_dir()
+    size = sum(p.stat().st_size for p in folder.iterdir())
+    assert size < 1_000_000
+    predictor = Predictor.load_default()
+    assert (predictor.horizon, predictor.dt_s) == (50, 0.02)  # 1 s at 50 Hz
+    windows = np.zeros((3, predictor.lookback, len(predictor.features)), dtype=np.float32)
+    windows[:, :, 0] = 0.05  # a steady 5 cm error
+    out = predictor.forecast(windows)
+    assert out.shape == (3, 50) and np.all(np.isfinite(out))
+    assert np.allclose(out[0], out[1])  # batched: the same window gives the same forecast
