@@ -9,6 +9,8 @@ flight, bit for bit (DESIGN.md §5). It is also much faster: no sockets, no seco
 from __future__ import annotations
 
 import time
+from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -37,6 +39,36 @@ class LoopbackRun:
         return self.ticks / self.wall_s if self.wall_s > 0 else float("inf")
 
 
+def drive(
+    core: SimulatorCore,
+    firmware: FlightSoftware,
+    on_tick: Callable[[Any], bool | None],
+) -> Counter[str]:
+    """Exchange bytes between plant and firmware, in stream order, until the run is over.
+
+    ``on_tick(truth_before)`` is called after every integrated tick with the plant's truth at the tick
+    just answered (taken before integrating); returning True stops the run. Returns what the two
+    parsers rejected.
+    """
+    to_plant, to_firmware = codec.Parser.create(), codec.Parser.create()
+    downstream = core.greeting()  # as on a TCP connection: the plant greets, the firmware says hello
+    upstream = firmware.on_connect()
+    while True:
+        for msg in to_firmware.feed(downstream):
+            upstream += firmware.handle(msg)
+        downstream = b""
+        stop = False
+        for msg in to_plant.feed(upstream):
+            before = core.answered
+            truth = core.truth() if msg.get_msgId() == codec.MSG_HIL_ACTUATOR_CONTROLS else None
+            downstream += core.handle(msg)
+            if core.answered != before:
+                stop = bool(on_tick(truth)) or stop
+        upstream = b""
+        if stop or core.run_over or not downstream:
+            return to_plant.rejected + to_firmware.rejected
+
+
 def fly_loopback(
     setup: Setup,
     *,
@@ -51,39 +83,24 @@ def fly_loopback(
     if run_id is not None:
         core.start_run(run_id=run_id)  # same state as a fresh core, with a chosen id
     firmware = FlightSoftware(setup, controller=controller, state_source=state_source, vehicle_id=vehicle_id)
-    to_plant, to_firmware = codec.Parser.create(), codec.Parser.create()
     rates = setup.scenario.rates
     every = rates.control_hz // rates.telemetry_hz
     rows: list[tuple[Any, ...]] = []
 
-    def sample_truth() -> None:
+    def sample_truth(_: Any = None) -> None:
         if core.plant.tick % every == 0:
             t = core.truth()
             rows.append((t.t_us, t.pos_enu_m, t.vel_enu_mps, t.euler_rad, t.mass_kg, t.d_f_n, t.d_tau_nm))
 
     wall0 = time.perf_counter()
     sample_truth()
-    downstream = core.greeting()  # as on a TCP connection: the plant greets, the firmware says hello
-    upstream = firmware.on_connect()
-    ticks = 0
-    while True:
-        for msg in to_firmware.feed(downstream):
-            upstream += firmware.handle(msg)
-        downstream = b""
-        for msg in to_plant.feed(upstream):
-            before = core.answered
-            downstream += core.handle(msg)
-            if core.answered != before:
-                ticks += 1
-                sample_truth()
-        upstream = b""
-        if core.run_over or not downstream:
-            break
+    rejected = drive(core, firmware, sample_truth)
+    ticks = core.answered
     wall = time.perf_counter() - wall0
     names = ("t_us", "pos_enu_m", "vel_enu_mps", "euler_rad", "mass_kg", "d_f_n", "d_tau_nm")
     truth = {name: np.array([row[i] for row in rows]) for i, name in enumerate(names)}
     truth["t_s"] = truth["t_us"] / 1e6
-    counters = dict(core.counters + to_plant.rejected + to_firmware.rejected + firmware.counters)
+    counters = dict(core.counters + rejected + firmware.counters)
     return LoopbackRun(
         truth=truth,
         telemetry=firmware.take_telemetry(),
@@ -117,37 +134,27 @@ def run_realistic(
         sc = setup.scenario
     core = SimulatorCore(setup, vehicle_id=1)
     firmware = FlightSoftware(setup, controller=controller, state_source=state_source)
-    to_plant, to_firmware = codec.Parser.create(), codec.Parser.create()
     rows: list[tuple[Any, ...]] = []
     sat = {"controller": 0, "allocation": 0, "yaw": 0}
-    wall0 = time.perf_counter()
-    downstream, upstream = core.greeting(), firmware.on_connect()
-    ticks = 0
     status = RunStatus.COMPLETED
-    while True:
-        for msg in to_firmware.feed(downstream):
-            upstream += firmware.handle(msg)
-        downstream = b""
-        for msg in to_plant.feed(upstream):
-            before_t = core.t_us
-            before = core.answered
-            truth = core.truth() if (msg.get_msgId() == codec.MSG_HIL_ACTUATOR_CONTROLS) else None
-            downstream += core.handle(msg)
-            if core.answered == before:
-                continue
-            cmd, alloc = firmware.last_command, firmware.last_allocation
-            sat["controller"] += cmd.thrust_saturated
-            sat["allocation"] += alloc.thrust_saturated or alloc.roll_pitch_saturated
-            sat["yaw"] += alloc.yaw_saturated
-            if ticks % record_every == 0:
-                rows.append(_row(before_t, firmware, truth))
-            ticks += 1
-            pos = core.plant.state.pos_enu_m
-            if not all(abs(v) < 1e6 for v in pos):  # also catches NaN
-                status = RunStatus.DIVERGED
-        upstream = b""
-        if core.run_over or not downstream or status is RunStatus.DIVERGED:
-            break
+
+    def record(truth: Any) -> bool:
+        nonlocal status
+        cmd, alloc = firmware.last_command, firmware.last_allocation
+        sat["controller"] += cmd.thrust_saturated
+        sat["allocation"] += alloc.thrust_saturated or alloc.roll_pitch_saturated
+        sat["yaw"] += alloc.yaw_saturated
+        if (core.answered - 1) % record_every == 0:
+            rows.append(_row(truth.t_us, firmware, truth))
+        pos = core.plant.state.pos_enu_m
+        if not all(abs(v) < 1e6 for v in pos):  # also catches NaN
+            status = RunStatus.DIVERGED
+            return True
+        return False
+
+    wall0 = time.perf_counter()
+    drive(core, firmware, record)
+    ticks = core.answered
     wall = time.perf_counter() - wall0
     arrays = _arrays(rows, len(setup.vehicle.rotors))
     rates = sc.rates
