@@ -46,13 +46,18 @@ class SimulatorCore:
         self.duration_s = setup.scenario.duration_s
         self.n_motors = len(setup.vehicle.rotors)
         self.wrench = self.plant.model.actuation == "wrench"
-        self.every_tick: dict[int, int] = {codec.MSG_HIL_STATE_QUATERNION: 1, codec.MSG_ODOMETRY: 0}
+        self.every_tick: dict[int, int] = {}
+        self.reset_intervals()
         self.counters: Counter[str] = Counter()
         self.runs = 0
         self.run_id = 0
         self.pending = b""
         self.answered = 0  # ticks integrated in this run
         self.start_run()
+
+    def reset_intervals(self) -> None:
+        """The message intervals a new connection starts with: #115 every tick, no ODOMETRY."""
+        self.every_tick = {codec.MSG_HIL_STATE_QUATERNION: 1, codec.MSG_ODOMETRY: 0}
 
     # ------------------------------------------------------------------ runs
 
@@ -75,7 +80,10 @@ class SimulatorCore:
         return self.plant.t_s >= self.duration_s
 
     def greeting(self) -> bytes:
-        """What a (re)connected controller receives: the run id, then the pending tick's messages."""
+        """What a (re)connected controller receives: the run id, then the pending tick's messages.
+
+        Message intervals go back to their defaults: they were the previous controller's requests."""
+        self.reset_intervals()
         return codec.encode_run_id(self.mav, self.run_id, t_us=self.t_us) + self.pending
 
     # ------------------------------------------------------------------ messages
