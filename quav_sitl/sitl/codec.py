@@ -177,10 +177,11 @@ class Parser:
     rejected: Counter[str]
 
     @classmethod
-    def create(cls) -> Parser:
+    def create(cls, *, rejected: Counter[str] | None = None) -> Parser:
+        """A fresh parser; ``rejected`` carries the counts on from an earlier one."""
         mav = mavlink.MAVLink(None)
         mav.robust_parsing = True
-        return cls(mav=mav, rejected=Counter())
+        return cls(mav=mav, rejected=Counter() if rejected is None else rejected)
 
     def feed(self, data: bytes) -> list[Any]:
         good = []

@@ -167,6 +167,7 @@ def serve(config: PlantConfig, *, stop: threading.Event, session: Any = None) ->
     stall_logged = False
     stalls = 0
     logged_kinds: set[str] = set()
+    seen_kinds = (0, 0)
     sink.maybe_emit()
     ticks, first_answer = 0, time.monotonic()
     try:
@@ -182,8 +183,13 @@ def serve(config: PlantConfig, *, stop: threading.Event, session: Any = None) ->
                 client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
                 client.settimeout(_POLL_S)
                 core.counters["connections"] += 1
+                parser = codec.Parser.create(rejected=parser.rejected)  # no half frame from the last link
                 log.info("controller connected from %s:%d; sending t=%.3f s", *peer, core.t_us / 1e6)
-                client.sendall(core.greeting())
+                try:
+                    client.sendall(core.greeting())
+                except OSError:
+                    client.close()
+                    client = None
                 waiting_since, stall_logged = time.monotonic(), False
                 continue
             try:
@@ -226,7 +232,10 @@ def serve(config: PlantConfig, *, stop: threading.Event, session: Any = None) ->
                 if reply:
                     out += reply
                     waiting_since, stall_logged = time.monotonic(), False
-            _log_new_rejections(log, Counter(core.counters) + Counter(parser.rejected), logged_kinds)
+            kinds = (len(core.counters), len(parser.rejected))  # a new kind of rejection adds a key
+            if kinds != seen_kinds:
+                seen_kinds = kinds
+                _log_new_rejections(log, core.counters + parser.rejected, logged_kinds)
             if out:
                 if speed is not None:
                     target = wall0 + (core.plant.t_s - sim0) / speed
