@@ -126,7 +126,11 @@ def fly(config: ControllerConfig, *, stop: threading.Event, session: Any = None)
     log = logging.getLogger("quav.controller")
     setup = load_setup(config.scenario, overrides=config.scenario_overrides)
     firmware = FlightSoftware(
-        setup, controller=config.controller, state_source=config.state_source, vehicle_id=config.vehicle_id
+        setup,
+        controller=config.controller,
+        state_source=config.state_source,
+        vehicle_id=config.vehicle_id,
+        telemetry=config.publish_telemetry or config.record is not None,
     )
     sink = _TelemetrySink(config, session)
     started = time.monotonic()

@@ -25,7 +25,6 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from firmware_bridge.control import make_controller
 from firmware_bridge.control.allocation import Allocator
-from firmware_bridge.control.attitude_model import euler_rates
 from firmware_bridge.control.protocol import ControlCommand, ReferencePoint, VehicleState
 from firmware_bridge.estimation import gps_input_from_message, imu_input_from_message, make_estimator
 from firmware_bridge.trajectories import from_params
@@ -60,6 +59,7 @@ class FlightSoftware:
         controller: str = "smc",
         state_source: str = "estimate",
         vehicle_id: int = 1,
+        telemetry: bool = True,
     ) -> None:
         if state_source not in ("estimate", "truth"):
             raise ValueError(f"state_source must be 'estimate' or 'truth', got {state_source!r}")
@@ -69,7 +69,8 @@ class FlightSoftware:
         self.state_source = state_source
         self.control_hz = sc.rates.control_hz
         self.dt_s = 1.0 / self.control_hz
-        self.telemetry_every = self.control_hz // sc.rates.telemetry_hz
+        # 0: nobody takes telemetry, so none is built (it costs ~35 µs a sample)
+        self.telemetry_every = self.control_hz // sc.rates.telemetry_hz if telemetry else 0
         self.controller = make_controller(
             controller, gains=setup.gains, vehicle=setup.vehicle, rate_hz=self.control_hz, mode=sc.mode
         )
@@ -168,8 +169,7 @@ class FlightSoftware:
             self.started = True
             self._join_in_flight(est)
         state = VehicleState(
-            t_s, est.pos_enu_m, est.vel_enu_mps, est.euler_rad,
-            euler_rates(est.euler_rad[0], est.euler_rad[1], est.omega_body_rad_s), est.omega_body_rad_s,
+            t_s, est.pos_enu_m, est.vel_enu_mps, est.euler_rad, est.euler_rate_rad_s, est.omega_body_rad_s,
             armed=self.armed, on_ground=not self.armed,
         )  # fmt: skip
         ref = self.reference.sample(t_s)
@@ -178,7 +178,7 @@ class FlightSoftware:
         controls = allocation.controls if self.armed else (0.0,) * self.n_motors
         self.last_command, self.last_controls, self.last_state = cmd, controls, state
         self.last_reference, self.last_allocation = ref, allocation
-        if self.tick % self.telemetry_every == 0:
+        if self.telemetry_every and self.tick % self.telemetry_every == 0:
             self.telemetry.append(self._telemetry(t_us, state, ref, cmd, controls))
         self.tick += 1
         return codec.encode_actuators(self.mav, t_us, controls, armed=self.armed)
