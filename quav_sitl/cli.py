@@ -77,8 +77,10 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         "the online PSO-LSTM forecast and alert service",
         "Subscribe to quav/*/telemetry, forecast every vehicle's tracking error and publish "
         "quav/{v}/forecast and quav/{v}/alerts.",
-        None,
+        "predictor_service.service",
         8,
+        instance=False,
+        duration=False,
     ),
     Subcommand(
         "simulate",
@@ -130,8 +132,10 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         "alerts",
         "print prediction alerts (and forecasts) as JSON lines",
         "Subscribe to quav/*/alerts (optionally quav/*/forecast) and print one JSON object per line.",
-        None,
+        "quav_sitl.alerts_cli",
         8,
+        instance=False,
+        duration=False,
     ),
 )
 

@@ -1,0 +1,309 @@
+"""The predictor service's pure logic: per-vehicle windows, alert hysteresis and the batched pass.
+
+Nothing here touches zenoh, clocks or files; `predictor_service.service` is the shell around it.
+
+- `feature_reader(names)` maps card feature names (``err_norm_m``, ``err_enu_m_0``...) to a function
+  reading them off a `schema.Telemetry` record.
+- `VehicleWindow` is one vehicle's ring of the last ``lookback`` samples. A new ``run_id`` or a time
+  going backwards clears it; a repeated time is skipped.
+- `AlertState` is the hysteresis of one vehicle: it raises ``warning`` (``critical``) when the predicted
+  peak exceeds ``warning_m`` (``critical_m``) for ``consecutive`` forecasts in a row, and ``clear``s once
+  the peak falls below ``clear_m`` after an alert. It reports a level change once, never per forecast.
+- `VehicleTracker` holds the windows and alert states of every vehicle served, drops vehicles that have
+  been silent too long, and `forecast_pending` forecasts every vehicle with a new sample in one batch.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import re
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field, fields
+from typing import Protocol
+
+import numpy as np
+
+from quav_sitl import schema
+
+__all__ = [
+    "AlertLevel",
+    "AlertState",
+    "Forecaster",
+    "PushResult",
+    "Thresholds",
+    "Transition",
+    "VehicleForecast",
+    "VehicleTracker",
+    "VehicleWindow",
+    "feature_reader",
+    "forecast_pending",
+]
+
+_FLAT_RE = re.compile(r"^(.+)_([0-9]+)$")
+_TELEMETRY_FIELDS = frozenset(f.name for f in fields(schema.Telemetry))
+
+
+class AlertLevel(enum.StrEnum):
+    """Where a vehicle's alert state stands (``ok`` is never published; ``clear`` returns to it)."""
+
+    OK = "ok"
+    WARNING = "warning"
+    CRITICAL = "critical"
+
+
+@dataclass(frozen=True)
+class Thresholds:
+    """Alert thresholds on the predicted peak error, metres: clear < warning <= critical."""
+
+    warning_m: float = 0.3
+    critical_m: float = 1.0
+    clear_m: float = 0.2
+
+    def __post_init__(self) -> None:
+        for name in ("warning_m", "critical_m", "clear_m"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+                raise ValueError(f"{name} must be a finite number, got {value!r}")
+            if value <= 0:
+                raise ValueError(f"{name} must be > 0, got {value!r}")
+        if not self.clear_m < self.warning_m <= self.critical_m:
+            raise ValueError(
+                "thresholds must satisfy clear_m < warning_m <= critical_m, got "
+                f"{self.clear_m!r}, {self.warning_m!r}, {self.critical_m!r}"
+            )
+
+
+@dataclass(frozen=True)
+class Transition:
+    """A level change to publish: ``level`` is ``warning``, ``critical`` or ``clear``."""
+
+    level: str
+    peak_pred_m: float
+    threshold_m: float
+
+
+class AlertState:
+    """Hysteresis of one vehicle's alerts; `update` returns a `Transition` only when the level changes."""
+
+    def __init__(self, thresholds: Thresholds, *, consecutive: int) -> None:
+        if consecutive < 1:
+            raise ValueError(f"consecutive must be >= 1, got {consecutive}")
+        self.thresholds = thresholds
+        self.consecutive = consecutive
+        self.level = AlertLevel.OK
+        self._above_warning = 0
+        self._above_critical = 0
+
+    def reset(self) -> None:
+        """Back to ``ok`` without publishing anything (a new run)."""
+        self.level = AlertLevel.OK
+        self._above_warning = 0
+        self._above_critical = 0
+
+    def update(self, peak_pred_m: float) -> Transition | None:
+        th = self.thresholds
+        self._above_warning = self._above_warning + 1 if peak_pred_m > th.warning_m else 0
+        self._above_critical = self._above_critical + 1 if peak_pred_m > th.critical_m else 0
+        if self.level is not AlertLevel.CRITICAL and self._above_critical >= self.consecutive:
+            self.level = AlertLevel.CRITICAL
+            return Transition("critical", peak_pred_m, th.critical_m)
+        if self.level is AlertLevel.OK and self._above_warning >= self.consecutive:
+            self.level = AlertLevel.WARNING
+            return Transition("warning", peak_pred_m, th.warning_m)
+        if self.level is not AlertLevel.OK and peak_pred_m < th.clear_m:
+            self.reset()
+            return Transition("clear", peak_pred_m, th.clear_m)
+        return None
+
+
+def feature_reader(names: Sequence[str]) -> Callable[[schema.Telemetry], list[float]]:
+    """A function returning the named features of a telemetry record (``err_enu_m_0`` → ``err_enu_m[0]``).
+
+    Raises ValueError for a name that is no telemetry field. The function raises `schema.SchemaError`
+    when a feature is null in the record.
+    """
+    getters: list[tuple[str, int | None]] = []
+    for name in names:
+        if name in _TELEMETRY_FIELDS:
+            getters.append((name, None))
+            continue
+        match = _FLAT_RE.match(name)
+        if match is None or match.group(1) not in _TELEMETRY_FIELDS:
+            raise ValueError(f"feature {name!r} is not a telemetry field")
+        getters.append((match.group(1), int(match.group(2))))
+
+    def read(record: schema.Telemetry) -> list[float]:
+        values = []
+        for (name, index), label in zip(getters, names, strict=True):
+            value = getattr(record, name)
+            if index is not None:
+                value = None if value is None or index >= len(value) else value[index]
+            if value is None or isinstance(value, bool | str):
+                raise schema.SchemaError(f"{record.SCHEMA}: feature {label!r} is not available")
+            values.append(float(value))
+        return values
+
+    return read
+
+
+class PushResult(enum.StrEnum):
+    ADDED = "added"
+    RESET = "reset"  # a new run or time going backwards: the window restarted with this sample
+    DUPLICATE = "duplicate"  # the same time again: skipped
+
+
+class VehicleWindow:
+    """The last `lookback` feature rows of one vehicle, oldest first, and the newest sample's identity."""
+
+    def __init__(self, lookback: int, n_features: int) -> None:
+        self.lookback = lookback
+        self._rows = np.zeros((lookback, n_features), dtype=np.float32)
+        self._next = 0  # ring position of the next row
+        self.count = 0  # rows held, at most lookback
+        self.run_id: int | None = None
+        self.t_us: int | None = None
+        self.t_s: float | None = None
+
+    @property
+    def full(self) -> bool:
+        return self.count >= self.lookback
+
+    def clear(self) -> None:
+        self._next = 0
+        self.count = 0
+        self.run_id = self.t_us = self.t_s = None
+
+    def push(self, run_id: int, t_us: int, t_s: float, row: Sequence[float]) -> PushResult:
+        result = PushResult.ADDED
+        if self.run_id is not None and (run_id != self.run_id or t_us < (self.t_us or 0)):
+            self.clear()
+            result = PushResult.RESET
+        elif self.t_us is not None and t_us == self.t_us:
+            return PushResult.DUPLICATE
+        self._rows[self._next] = row
+        self._next = (self._next + 1) % self.lookback
+        self.count = min(self.count + 1, self.lookback)
+        self.run_id, self.t_us, self.t_s = run_id, t_us, t_s
+        return result
+
+    def array(self) -> np.ndarray:
+        """The window, oldest row first: ``(count, n_features)``."""
+        if self.count < self.lookback:
+            return self._rows[: self.count].copy()
+        return np.roll(self._rows, -self._next, axis=0)
+
+
+class Forecaster(Protocol):
+    """What the service needs of a model (`forecaster.Predictor` is one)."""
+
+    @property
+    def lookback(self) -> int: ...
+    @property
+    def features(self) -> tuple[str, ...]: ...
+    @property
+    def horizon(self) -> int: ...
+    @property
+    def dt_s(self) -> float: ...
+
+    def forecast(self, windows: np.ndarray) -> np.ndarray: ...
+
+
+@dataclass
+class _Vehicle:
+    window: VehicleWindow
+    alerts: AlertState
+    last_seen_s: float
+    pending: bool = False
+
+
+@dataclass(frozen=True)
+class VehicleForecast:
+    """One vehicle's forecast from a batched pass, and the alert level change it caused, if any."""
+
+    vehicle: int
+    run_id: int
+    t_s: float
+    t_us: int
+    err_norm_pred_m: tuple[float, ...]
+    transition: Transition | None
+
+
+@dataclass
+class VehicleTracker:
+    """Windows and alert states of the vehicles served; times are the caller's clock (monotonic s)."""
+
+    lookback: int
+    features: tuple[str, ...]
+    thresholds_for: Callable[[int], Thresholds]
+    consecutive: int = 3
+    vehicles: frozenset[int] = frozenset()  # empty: every vehicle
+    _vehicles: dict[int, _Vehicle] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self._read = feature_reader(self.features)
+
+    def __contains__(self, vehicle: int) -> bool:
+        return vehicle in self._vehicles
+
+    @property
+    def served(self) -> list[int]:
+        return sorted(self._vehicles)
+
+    def add(self, record: schema.Telemetry, now_s: float) -> PushResult | None:
+        """Add one sample; None if the vehicle is not served. Raises SchemaError for a null feature."""
+        if self.vehicles and record.vehicle not in self.vehicles:
+            return None
+        row = self._read(record)
+        entry = self._vehicles.get(record.vehicle)
+        if entry is None:
+            entry = _Vehicle(
+                VehicleWindow(self.lookback, len(self.features)),
+                AlertState(self.thresholds_for(record.vehicle), consecutive=self.consecutive),
+                now_s,
+            )
+            self._vehicles[record.vehicle] = entry
+        result = entry.window.push(record.run_id, record.t_us, record.t_s, row)
+        entry.last_seen_s = now_s
+        if result is PushResult.RESET:
+            entry.alerts.reset()
+        if result is not PushResult.DUPLICATE:
+            entry.pending = True
+        return result
+
+    def expire(self, now_s: float, timeout_s: float) -> list[int]:
+        """Drop the vehicles silent for more than `timeout_s`; returns their ids."""
+        gone = [v for v, e in self._vehicles.items() if now_s - e.last_seen_s > timeout_s]
+        for vehicle in gone:
+            del self._vehicles[vehicle]
+        return gone
+
+    def pending_windows(self) -> tuple[list[int], np.ndarray]:
+        """The vehicles with a new sample and a full window, and their windows ``(B, lookback, F)``."""
+        ids = [v for v, e in sorted(self._vehicles.items()) if e.pending and e.window.full]
+        if not ids:
+            return [], np.zeros((0, self.lookback, len(self.features)), dtype=np.float32)
+        return ids, np.stack([self._vehicles[v].window.array() for v in ids])
+
+    def apply(self, ids: Iterable[int], predictions: np.ndarray) -> list[VehicleForecast]:
+        """Feed each vehicle's forecast (a row of `predictions`) to its alert state; clears pending."""
+        out = []
+        for vehicle, row in zip(ids, predictions, strict=True):
+            entry = self._vehicles[vehicle]
+            entry.pending = False
+            values = tuple(float(x) for x in row)
+            transition = entry.alerts.update(max(values))
+            w = entry.window
+            assert w.run_id is not None and w.t_us is not None and w.t_s is not None
+            out.append(VehicleForecast(vehicle, w.run_id, w.t_s, w.t_us, values, transition))
+        for entry in self._vehicles.values():
+            entry.pending = False
+        return out
+
+
+def forecast_pending(tracker: VehicleTracker, model: Forecaster) -> list[VehicleForecast]:
+    """Forecast every vehicle with a new sample and a full window in one batched `model.forecast` call."""
+    ids, windows = tracker.pending_windows()
+    if not ids:
+        return []
+    return tracker.apply(ids, model.forecast(windows))

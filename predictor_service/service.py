@@ -1,0 +1,327 @@
+"""`quav predictor` (`python -m predictor_service`): online forecasts and alerts over zenoh (DESIGN.md §8).
+
+It loads an artifact (the packaged default unless ``model_dir`` is given), subscribes to
+``quav/*/telemetry`` (or ``quav/{v}/telemetry`` for each of ``vehicles``) through a channel, and runs
+event-driven: it waits for a sample, drains everything waiting, adds each sample to its vehicle's
+window, then forecasts every vehicle with a new sample in one batched pass and publishes
+``quav/{v}/forecast`` and, on a level change, ``quav/{v}/alerts``. Malformed samples are counted per
+kind, logged once per kind and skipped. A vehicle is served (liveliness token
+``quav/{v}/alive/predictor``) from its first sample until it has been silent for ``vehicle_timeout_s``.
+The pure logic lives in `predictor_service.alerting`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Any
+
+from predictor_service.alerting import Thresholds, VehicleForecast, VehicleTracker, forecast_pending
+from quav_sitl import schema
+from quav_sitl.config import InvalidValue
+from quav_sitl.options import build_config
+from quav_sitl.zenoh_io import ZenohOptions
+
+__all__ = ["PredictorConfig", "add_arguments", "main", "run"]
+
+_WAIT_S = 0.05  # how long one wait for a sample lasts before the loop checks its bounds
+
+
+@dataclass(frozen=True)
+class PredictorConfig:
+    model_dir: str | None = None  # None: the packaged default model
+    vehicles: tuple[int, ...] = ()  # empty: every vehicle
+    warning_m: float = 0.3
+    critical_m: float = 1.0
+    clear_m: float = 0.2
+    # per-vehicle overrides: {"2": {"warning_m": 0.5, ...}} ([vehicle_thresholds.2] in TOML)
+    vehicle_thresholds: dict[str, Any] = field(default_factory=dict)
+    consecutive: int = 3
+    vehicle_timeout_s: float = 5.0  # wall time without samples before a vehicle is dropped
+    max_runtime_s: float | None = None
+    log_level: str = "INFO"
+    zenoh: ZenohOptions = field(default_factory=ZenohOptions)
+
+    def __post_init__(self) -> None:
+        for i, v in enumerate(self.vehicles):
+            if not 1 <= v <= 255:
+                raise InvalidValue(f"vehicles[{i}]", f"must be 1..255, got {v}")
+        if self.consecutive < 1:
+            raise InvalidValue("consecutive", f"must be >= 1, got {self.consecutive}")
+        if not (self.vehicle_timeout_s > 0 and math.isfinite(self.vehicle_timeout_s)):
+            raise InvalidValue(
+                "vehicle_timeout_s", f"must be a finite number > 0, got {self.vehicle_timeout_s}"
+            )
+        if self.max_runtime_s is not None and not self.max_runtime_s > 0:
+            raise InvalidValue("max_runtime_s", f"must be > 0, got {self.max_runtime_s}")
+        try:
+            Thresholds(self.warning_m, self.critical_m, self.clear_m)
+        except ValueError as exc:
+            raise InvalidValue("warning_m", str(exc)) from None
+        for key in self.vehicle_thresholds:
+            self.thresholds_for(_vehicle_key(key))
+
+    @property
+    def thresholds(self) -> Thresholds:
+        return Thresholds(self.warning_m, self.critical_m, self.clear_m)
+
+    def thresholds_for(self, vehicle: int) -> Thresholds:
+        """The thresholds of `vehicle`: the defaults, overridden by its ``vehicle_thresholds`` table."""
+        table = self.vehicle_thresholds.get(str(vehicle))
+        if table is None:
+            return self.thresholds
+        key = f"vehicle_thresholds.{vehicle}"
+        if not isinstance(table, dict):
+            raise InvalidValue(key, f"must be a table, got {type(table).__name__}")
+        unknown = sorted(set(table) - {"warning_m", "critical_m", "clear_m"})
+        if unknown:
+            raise InvalidValue(f"{key}.{unknown[0]}", "unknown key (expected warning_m, critical_m, clear_m)")
+        values = {
+            "warning_m": self.warning_m,
+            "critical_m": self.critical_m,
+            "clear_m": self.clear_m,
+            **table,
+        }
+        try:
+            return Thresholds(**values)
+        except ValueError as exc:
+            raise InvalidValue(key, str(exc)) from None
+
+
+def _vehicle_key(key: str) -> int:
+    if not (isinstance(key, str) and key.isdigit() and 1 <= int(key) <= 255):
+        raise InvalidValue(f"vehicle_thresholds.{key}", "the key must be a vehicle id 1..255")
+    return int(key)
+
+
+def _load_model(config: PredictorConfig) -> Any:
+    import torch
+
+    from predictor_service.forecaster import Predictor
+
+    torch.set_num_threads(1)
+    if config.model_dir is None:
+        return Predictor.load_default()
+    return Predictor.load(config.model_dir)
+
+
+class _Outputs:
+    """The per-vehicle publishers and liveliness tokens, declared when a vehicle is first served."""
+
+    def __init__(self, session: Any, model: Any) -> None:
+        self.session = session
+        self.model = model
+        self.by_vehicle: dict[int, tuple[Any, Any, Any]] = {}
+        self.dropped = 0
+
+    def ensure(self, vehicle: int) -> None:
+        if vehicle in self.by_vehicle:
+            return
+        from quav_sitl import zenoh_io
+
+        self.by_vehicle[vehicle] = (
+            zenoh_io.declare_publisher(self.session, zenoh_io.forecast_key(vehicle), express=True),
+            zenoh_io.declare_publisher(self.session, zenoh_io.alerts_key(vehicle), express=True),
+            zenoh_io.declare_liveliness_token(self.session, zenoh_io.alive_key(vehicle, "predictor")),
+        )
+
+    def drop(self, vehicle: int) -> None:
+        for entity in self.by_vehicle.pop(vehicle, ()):
+            entity.undeclare()
+
+    def publish(self, result: VehicleForecast, log: logging.Logger) -> None:
+        forecast_pub, alerts_pub, _ = self.by_vehicle[result.vehicle]
+        horizon_s = self.model.horizon * self.model.dt_s
+        forecast = schema.Forecast(
+            vehicle=result.vehicle, run_id=result.run_id, t_s=result.t_s, t_us=result.t_us,
+            dt_s=self.model.dt_s, horizon_s=horizon_s, err_norm_pred_m=result.err_norm_pred_m,
+            model=str(self.model.card.get("name", "")),
+        )  # fmt: skip
+        if not forecast_pub.put(schema.encode(forecast)):
+            self.dropped += 1
+        tr = result.transition
+        if tr is None:
+            return
+        if tr.level == "clear":
+            message = f"predicted peak {tr.peak_pred_m:.3f} m is below {tr.threshold_m:g} m: cleared"
+        else:
+            message = (
+                f"tracking error predicted to reach {tr.peak_pred_m:.3f} m within {horizon_s:g} s "
+                f"(> {tr.level} threshold {tr.threshold_m:g} m)"
+            )
+        alert = schema.Alert(
+            vehicle=result.vehicle, run_id=result.run_id, t_s=result.t_s, t_us=result.t_us, level=tr.level,
+            peak_pred_m=tr.peak_pred_m, threshold_m=tr.threshold_m, horizon_s=horizon_s, message=message,
+        )  # fmt: skip
+        log.info("vehicle %d: %s at t=%.2f s: %s", result.vehicle, tr.level, result.t_s, message)
+        if not alerts_pub.put(schema.encode(alert)):
+            self.dropped += 1
+
+    def close(self) -> None:
+        for vehicle in list(self.by_vehicle):
+            self.drop(vehicle)
+
+
+def serve(config: PredictorConfig, *, stop: threading.Event, session: Any, model: Any) -> int:
+    """The event loop: until `stop` or `max_runtime_s`."""
+    from quav_sitl import zenoh_io
+
+    log = logging.getLogger("quav.predictor")
+    tracker = VehicleTracker(
+        lookback=model.lookback,
+        features=tuple(model.features),
+        thresholds_for=config.thresholds_for,
+        consecutive=config.consecutive,
+        vehicles=frozenset(config.vehicles),
+    )
+    keys = [zenoh_io.telemetry_key(v) for v in config.vehicles] or ["quav/*/telemetry"]
+    subscribers = [zenoh_io.declare_subscriber_channel(session, key) for key in keys]
+    outputs = _Outputs(session, model)
+    rejected: Counter[str] = Counter()
+    forecasts = 0
+    started = time.monotonic()
+    log.info(
+        "serving %s with model %r (lookback %d, horizon %d x %g s)",
+        ", ".join(keys), model.card.get("name"), model.lookback, model.horizon, model.dt_s,
+    )  # fmt: skip
+    try:
+        while not stop.is_set():
+            now = time.monotonic()
+            if config.max_runtime_s is not None and now - started > config.max_runtime_s:
+                log.info("max_runtime_s=%s reached", config.max_runtime_s)
+                break
+            samples = _wait_and_drain(subscribers, stop)
+            now = time.monotonic()
+            for sample in samples:
+                try:
+                    record = schema.decode(sample.payload.to_bytes(), schema.Telemetry)
+                    if zenoh_io.vehicle_from_key(str(sample.key_expr)) != record.vehicle:
+                        raise schema.SchemaError(f"payload vehicle {record.vehicle} on key {sample.key_expr}")
+                    result = tracker.add(record, now)
+                except schema.SchemaError as exc:
+                    kind = str(exc).split(":")[0]
+                    rejected[kind] += 1
+                    if rejected[kind] == 1:
+                        log.warning(
+                            "skipped a malformed sample (further ones of this kind are counted): %s", exc
+                        )
+                    continue
+                if result is not None:
+                    if record.vehicle not in outputs.by_vehicle:
+                        log.info("serving vehicle %d (run %d)", record.vehicle, record.run_id)
+                    outputs.ensure(record.vehicle)
+            for result in forecast_pending(tracker, model):
+                outputs.publish(result, log)
+                forecasts += 1
+            for vehicle in tracker.expire(now, config.vehicle_timeout_s):
+                log.info("vehicle %d silent for %g s: dropped", vehicle, config.vehicle_timeout_s)
+                outputs.drop(vehicle)
+    finally:
+        outputs.close()
+        for subscriber in subscribers:
+            subscriber.undeclare()
+        log.info(
+            "predictor stopped after %.1f s wall; %d forecasts; malformed samples %s; publish dropped %d",
+            time.monotonic() - started, forecasts, dict(rejected), outputs.dropped,
+        )  # fmt: skip
+    return 0
+
+
+def _wait_and_drain(subscribers: list[Any], stop: threading.Event) -> list[Any]:
+    """Everything waiting on the subscribers; if nothing is, wait up to `_WAIT_S` for the first sample."""
+    samples: list[Any] = []
+    for subscriber in subscribers:
+        samples.extend(subscriber.drain())
+    if samples:
+        return samples
+    deadline = time.monotonic() + _WAIT_S
+    while not stop.is_set() and time.monotonic() < deadline:
+        for subscriber in subscribers:
+            samples.extend(subscriber.drain())
+        if samples:
+            return samples
+        time.sleep(0.0005)
+    return samples
+
+
+def main(config: PredictorConfig, *, stop: threading.Event | None = None) -> int:
+    """`quav predictor`: serve until SIGINT/SIGTERM, ``stop``, or ``max_runtime_s``."""
+    from predictor_service.artifacts import ArtifactError
+    from quav_sitl import zenoh_io
+    from quav_sitl.process import setup_logging, stop_on_signals
+
+    log = setup_logging(config.log_level, name="quav.predictor")
+    try:
+        model = _load_model(config)
+    except ArtifactError as exc:
+        log.error("cannot load the model: %s", exc)
+        return 1
+    with stop_on_signals(stop) as stopping, zenoh_io.open_session(config.zenoh) as session:
+        return serve(config, stop=stopping, session=session, model=model)
+
+
+def _vehicle_list(text: str) -> tuple[int, ...]:
+    try:
+        values = tuple(int(part) for part in text.split(",") if part.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected vehicle ids like 1,2,5, got {text!r}") from None
+    if not values:
+        raise argparse.ArgumentTypeError(f"expected vehicle ids like 1,2,5, got {text!r}")
+    return values
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sup = argparse.SUPPRESS
+    parser.add_argument(
+        "--model", dest="model_dir", metavar="DIR", default=sup, help="model artifact (the packaged default)"
+    )
+    parser.add_argument(
+        "--vehicles", type=_vehicle_list, metavar="1,2,5", default=sup, help="serve only these vehicles (all)"
+    )
+    parser.add_argument("--warning", dest="warning_m", type=float, metavar="M", default=sup, help="(0.3 m)")
+    parser.add_argument("--critical", dest="critical_m", type=float, metavar="M", default=sup, help="(1.0 m)")
+    parser.add_argument("--clear", dest="clear_m", type=float, metavar="M", default=sup, help="(0.2 m)")
+    parser.add_argument(
+        "--consecutive", type=int, metavar="N", default=sup,
+        help="forecasts in a row above a threshold before alerting (3)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--vehicle-timeout", dest="vehicle_timeout_s", type=float, metavar="S", default=sup,
+        help="drop a vehicle after S wall-clock seconds without telemetry (5)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--max-runtime", dest="max_runtime_s", type=float, metavar="S", default=sup,
+        help="stop after S wall-clock seconds",
+    )  # fmt: skip
+
+
+def run(args: argparse.Namespace) -> int:
+    return main(build_config(PredictorConfig, args))
+
+
+def _parser() -> argparse.ArgumentParser:
+    from quav_sitl.options import add_common_arguments
+
+    parser = argparse.ArgumentParser(prog="quav predictor", description=__doc__.splitlines()[0])
+    add_common_arguments(parser, instance=False, duration=False)
+    add_arguments(parser)
+    return parser
+
+
+if __name__ == "__main__":
+    import sys
+
+    from quav_sitl.config import ConfigError
+
+    try:
+        sys.exit(run(_parser().parse_args()))
+    except ConfigError as exc:
+        print(f"quav predictor: error: {exc}", file=sys.stderr)
+        sys.exit(2)
+    except KeyboardInterrupt:
+        sys.exit(0)

@@ -1,0 +1,159 @@
+"""`quav alerts`: print the predictor's alerts (and optionally its forecasts) as JSON lines (DESIGN.md §9).
+
+It subscribes to ``quav/*/alerts`` (``quav/{V}/alerts`` with ``--vehicle V``), and with ``--forecasts``
+also to ``quav/*/forecast``, and writes each payload to stdout as one compact JSON object per line,
+flushed at once. A payload that is not a JSON object is logged (to stderr) and skipped. It exits 0 on
+SIGINT/SIGTERM, after ``--max-messages N`` lines, or when nothing arrived for ``--idle-timeout S``.
+zenoh itself writes nothing to stdout unless RUST_LOG is set.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any, TextIO
+
+from quav_sitl.config import InvalidValue
+from quav_sitl.options import build_config
+from quav_sitl.zenoh_io import ZenohOptions
+
+__all__ = ["AlertsConfig", "add_arguments", "format_line", "main", "run"]
+
+_WAIT_S = 0.05
+
+
+@dataclass(frozen=True)
+class AlertsConfig:
+    vehicle: int | None = None  # None: every vehicle
+    forecasts: bool = False
+    max_messages: int | None = None
+    idle_timeout_s: float | None = None  # wall time without a message before stopping
+    max_runtime_s: float | None = None
+    log_level: str = "WARNING"
+    zenoh: ZenohOptions = field(default_factory=ZenohOptions)
+
+    def __post_init__(self) -> None:
+        if self.vehicle is not None and not 1 <= self.vehicle <= 255:
+            raise InvalidValue("vehicle", f"must be 1..255, got {self.vehicle}")
+        if self.max_messages is not None and self.max_messages < 1:
+            raise InvalidValue("max_messages", f"must be >= 1, got {self.max_messages}")
+        for name in ("idle_timeout_s", "max_runtime_s"):
+            value = getattr(self, name)
+            if value is not None and not value > 0:
+                raise InvalidValue(name, f"must be > 0, got {value}")
+
+    def keys(self) -> list[str]:
+        """The key expressions to subscribe to."""
+        from quav_sitl import zenoh_io
+
+        if self.vehicle is None:
+            keys = ["quav/*/alerts", "quav/*/forecast"]
+        else:
+            keys = [zenoh_io.alerts_key(self.vehicle), zenoh_io.forecast_key(self.vehicle)]
+        return keys if self.forecasts else keys[:1]
+
+
+def format_line(payload: bytes) -> str:
+    """The payload re-encoded as one compact JSON line; ValueError if it is not a JSON object."""
+    obj = json.loads(payload)
+    if not isinstance(obj, dict):
+        raise ValueError(f"payload is not a JSON object but {type(obj).__name__}")
+    return json.dumps(obj, separators=(",", ":"), allow_nan=False)
+
+
+def main(config: AlertsConfig, *, stop: threading.Event | None = None, out: TextIO | None = None) -> int:
+    """Print until SIGINT/SIGTERM, ``stop``, or a bound in the config."""
+    from quav_sitl import zenoh_io
+    from quav_sitl.process import setup_logging, stop_on_signals
+
+    out = sys.stdout if out is None else out
+    log = setup_logging(config.log_level, name="quav.alerts")
+    printed = 0
+    skipped = 0
+    start = last = time.monotonic()
+    with stop_on_signals(stop) as stopping, zenoh_io.open_session(config.zenoh) as session:
+        subscribers = [zenoh_io.declare_subscriber_channel(session, key) for key in config.keys()]
+        log.info("printing %s", ", ".join(config.keys()))
+        while not stopping.is_set():
+            now = time.monotonic()
+            if config.idle_timeout_s is not None and now - last > config.idle_timeout_s:
+                log.info("nothing for %g s: stopping", config.idle_timeout_s)
+                break
+            if config.max_runtime_s is not None and now - start > config.max_runtime_s:
+                break
+            samples: list[Any] = []
+            for subscriber in subscribers:
+                samples.extend(subscriber.drain())
+            if not samples:
+                time.sleep(0.001)
+                continue
+            last = now
+            for sample in samples:
+                try:
+                    line = format_line(sample.payload.to_bytes())
+                except ValueError as exc:
+                    skipped += 1
+                    if skipped == 1:
+                        log.warning(
+                            "skipped a payload on %s (further ones are counted): %s", sample.key_expr, exc
+                        )
+                    continue
+                try:
+                    out.write(line + "\n")
+                    out.flush()
+                except BrokenPipeError:
+                    return 0
+                printed += 1
+                if config.max_messages is not None and printed >= config.max_messages:
+                    stopping.set()
+                    break
+        for subscriber in subscribers:
+            subscriber.undeclare()
+    log.info("printed %d messages, skipped %d", printed, skipped)
+    return 0
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sup = argparse.SUPPRESS
+    parser.add_argument("--vehicle", type=int, metavar="V", default=sup, help="only vehicle V (all)")
+    parser.add_argument(
+        "--forecasts", action="store_true", default=sup, help="also print quav/*/forecast messages"
+    )
+    parser.add_argument("--max-messages", type=int, metavar="N", default=sup, help="stop after N lines")
+    parser.add_argument(
+        "--idle-timeout", dest="idle_timeout_s", type=float, metavar="S", default=sup,
+        help="stop when nothing has arrived for S wall-clock seconds",
+    )  # fmt: skip
+    parser.add_argument(
+        "--max-runtime", dest="max_runtime_s", type=float, metavar="S", default=sup,
+        help="stop after S wall-clock seconds",
+    )  # fmt: skip
+
+
+def run(args: argparse.Namespace) -> int:
+    return main(build_config(AlertsConfig, args))
+
+
+def _parser() -> argparse.ArgumentParser:
+    from quav_sitl.options import add_common_arguments
+
+    parser = argparse.ArgumentParser(prog="quav alerts", description=__doc__.splitlines()[0])
+    add_common_arguments(parser, instance=False, duration=False)
+    add_arguments(parser)
+    return parser
+
+
+if __name__ == "__main__":
+    from quav_sitl.config import ConfigError
+
+    try:
+        sys.exit(run(_parser().parse_args()))
+    except ConfigError as exc:
+        print(f"quav alerts: error: {exc}", file=sys.stderr)
+        sys.exit(2)
+    except KeyboardInterrupt:
+        sys.exit(0)
