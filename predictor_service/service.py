@@ -180,7 +180,7 @@ def serve(config: PredictorConfig, *, stop: threading.Event, session: Any, model
         vehicles=frozenset(config.vehicles),
     )
     keys = [zenoh_io.telemetry_key(v) for v in config.vehicles] or ["quav/*/telemetry"]
-    subscribers = [zenoh_io.declare_subscriber_channel(session, key) for key in keys]
+    subscriber = zenoh_io.declare_subscriber_channels(session, keys)
     outputs = _Outputs(session, model)
     rejected: Counter[str] = Counter()
     forecasts = 0
@@ -195,7 +195,7 @@ def serve(config: PredictorConfig, *, stop: threading.Event, session: Any, model
             if config.max_runtime_s is not None and now - started > config.max_runtime_s:
                 log.info("max_runtime_s=%s reached", config.max_runtime_s)
                 break
-            samples = _wait_and_drain(subscribers, stop)
+            samples = _wait_and_drain(subscriber, stop)
             now = time.monotonic()
             for sample in samples:
                 try:
@@ -223,8 +223,7 @@ def serve(config: PredictorConfig, *, stop: threading.Event, session: Any, model
                 outputs.drop(vehicle)
     finally:
         outputs.close()
-        for subscriber in subscribers:
-            subscriber.undeclare()
+        subscriber.undeclare()
         log.info(
             "predictor stopped after %.1f s wall; %d forecasts; malformed samples %s; publish dropped %d",
             time.monotonic() - started, forecasts, dict(rejected), outputs.dropped,
@@ -232,21 +231,12 @@ def serve(config: PredictorConfig, *, stop: threading.Event, session: Any, model
     return 0
 
 
-def _wait_and_drain(subscribers: list[Any], stop: threading.Event) -> list[Any]:
-    """Everything waiting on the subscribers; if nothing is, wait up to `_WAIT_S` for the first sample."""
-    samples: list[Any] = []
-    for subscriber in subscribers:
-        samples.extend(subscriber.drain())
-    if samples:
-        return samples
-    deadline = time.monotonic() + _WAIT_S
-    while not stop.is_set() and time.monotonic() < deadline:
-        for subscriber in subscribers:
-            samples.extend(subscriber.drain())
-        if samples:
-            return samples
-        time.sleep(0.0005)
-    return samples
+def _wait_and_drain(subscriber: Any, stop: threading.Event) -> list[Any]:
+    """Everything waiting; if nothing is, block up to `_WAIT_S` for the first sample (no polling)."""
+    first = subscriber.recv(timeout_s=_WAIT_S)
+    if first is None:
+        return []
+    return [first, *subscriber.drain()]
 
 
 def main(config: PredictorConfig, *, stop: threading.Event | None = None) -> int:

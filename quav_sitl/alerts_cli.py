@@ -76,7 +76,7 @@ def main(config: AlertsConfig, *, stop: threading.Event | None = None, out: Text
     skipped = 0
     start = last = time.monotonic()
     with stop_on_signals(stop) as stopping, zenoh_io.open_session(config.zenoh) as session:
-        subscribers = [zenoh_io.declare_subscriber_channel(session, key) for key in config.keys()]
+        subscriber = zenoh_io.declare_subscriber_channels(session, list(config.keys()))
         log.info("printing %s", ", ".join(config.keys()))
         while not stopping.is_set():
             now = time.monotonic()
@@ -85,12 +85,10 @@ def main(config: AlertsConfig, *, stop: threading.Event | None = None, out: Text
                 break
             if config.max_runtime_s is not None and now - start > config.max_runtime_s:
                 break
-            samples: list[Any] = []
-            for subscriber in subscribers:
-                samples.extend(subscriber.drain())
-            if not samples:
-                time.sleep(0.001)
+            first = subscriber.recv(timeout_s=0.05)  # blocks: wakes the moment a sample arrives
+            if first is None:
                 continue
+            samples: list[Any] = [first, *subscriber.drain()]
             last = now
             for sample in samples:
                 try:
@@ -111,8 +109,7 @@ def main(config: AlertsConfig, *, stop: threading.Event | None = None, out: Text
                 if config.max_messages is not None and printed >= config.max_messages:
                     stopping.set()
                     break
-        for subscriber in subscribers:
-            subscriber.undeclare()
+        subscriber.undeclare()
     log.info("printed %d messages, skipped %d", printed, skipped)
     return 0
 

@@ -160,9 +160,7 @@ def main(config: RecordConfig, *, stop: Any = None) -> int:
     accepted = 0
     start = last = time.monotonic()
     with stop_on_signals(stop) as stopping, zenoh_io.open_session(config.zenoh) as session:
-        subscribers = [
-            zenoh_io.declare_subscriber_channel(session, key) for key in ("quav/*/telemetry", "quav/*/truth")
-        ]
+        subscriber = zenoh_io.declare_subscriber_channels(session, ["quav/*/telemetry", "quav/*/truth"])
         log.info("recording quav/*/telemetry and quav/*/truth into %s", config.out_dir)
         while not stopping.is_set():
             now = time.monotonic()
@@ -171,39 +169,31 @@ def main(config: RecordConfig, *, stop: Any = None) -> int:
                 break
             if config.max_runtime_s is not None and now - start > config.max_runtime_s:
                 break
-            got_any = False
-            for subscriber in subscribers:
-                sample = subscriber.try_recv()
-                if sample is None:
-                    continue
-                got_any = True
-                last = now
-                try:
-                    record = schema.decode(sample.payload.to_bytes())
-                    if not isinstance(record, schema.Telemetry | schema.Truth):
-                        raise schema.SchemaError(f"unexpected schema '{record.SCHEMA}' on {sample.key_expr}")
-                    if zenoh_io.vehicle_from_key(str(sample.key_expr)) != record.vehicle:
-                        raise schema.SchemaError(f"payload vehicle {record.vehicle} on key {sample.key_expr}")
-                except schema.SchemaError as exc:
-                    kind = str(exc).split(":")[0]
-                    rejected[kind] += 1
-                    if rejected[kind] == 1:  # once per kind: no log floods
-                        log.warning("rejected a sample (further ones of this kind are only counted): %s", exc)
-                    continue
-                if config.vehicles and record.vehicle not in config.vehicles:
-                    continue
-                joiner.add(record)
-                accepted += 1
-                if config.max_samples is not None and accepted >= config.max_samples:
-                    stopping.set()
-                    break
-                if config.duration_s is not None and record.t_s >= config.duration_s:
-                    stopping.set()
-                    break
-            if not got_any:
-                time.sleep(0.002)
-        for subscriber in subscribers:
-            subscriber.undeclare()
+            sample = subscriber.recv(timeout_s=0.05)  # blocks: wakes the moment a sample arrives
+            if sample is None:
+                continue
+            last = now
+            try:
+                record = schema.decode(sample.payload.to_bytes())
+                if not isinstance(record, schema.Telemetry | schema.Truth):
+                    raise schema.SchemaError(f"unexpected schema '{record.SCHEMA}' on {sample.key_expr}")
+                if zenoh_io.vehicle_from_key(str(sample.key_expr)) != record.vehicle:
+                    raise schema.SchemaError(f"payload vehicle {record.vehicle} on key {sample.key_expr}")
+            except schema.SchemaError as exc:
+                kind = str(exc).split(":")[0]
+                rejected[kind] += 1
+                if rejected[kind] == 1:  # once per kind: no log floods
+                    log.warning("rejected a sample (further ones of this kind are only counted): %s", exc)
+                continue
+            if config.vehicles and record.vehicle not in config.vehicles:
+                continue
+            joiner.add(record)
+            accepted += 1
+            if config.max_samples is not None and accepted >= config.max_samples:
+                break
+            if config.duration_s is not None and record.t_s >= config.duration_s:
+                break
+        subscriber.undeclare()
     counts = joiner.close()
     for (vehicle, run_id), rows in sorted(counts.items()):
         log.info("vehicle %d run %d: %d rows in %s", vehicle, run_id, rows, joiner.path_for(vehicle, run_id))

@@ -17,9 +17,10 @@ from __future__ import annotations
 
 import json
 import logging
+import queue
 import re
 import threading
-import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Self
 
@@ -39,6 +40,7 @@ __all__ = [
     "declare_liveliness_token",
     "declare_publisher",
     "declare_subscriber_channel",
+    "declare_subscriber_channels",
     "describe_zenoh_error",
     "forecast_key",
     "open_session",
@@ -346,22 +348,40 @@ class Publisher(_Entity):
 
 
 class ChannelSubscriber(_Entity):
-    """A subscriber whose samples wait in a bounded FIFO channel; read with `try_recv` or `recv`.
+    """A subscriber whose samples wait in a bounded queue; read with `try_recv`, `recv` or `drain`.
 
-    zenoh's callback only pushes into the channel. When the channel is full, zenoh's receiving thread
-    waits for room, so read it steadily (or give it room: `capacity`).
+    zenoh's callback only puts the sample in the queue (no work in zenoh's thread). When the queue is
+    full the newest sample is dropped and counted in `dropped` — zenoh's receiving thread never waits
+    for a slow reader (a full `zenoh.handlers.FifoChannel` would stall the whole session). `recv`
+    blocks on the queue, so a waiting reader wakes the moment a sample arrives and costs nothing idle.
     """
 
-    _POLL_S = 0.002
-
-    def __init__(self, session: ZenohSession, key_expr: str, *, capacity: int) -> None:
+    def __init__(
+        self, session: ZenohSession, key_expr: str, *, capacity: int, joined: ChannelSubscriber | None = None
+    ) -> None:
         super().__init__(session, key_expr)
         self.capacity = capacity
+        self.dropped = 0
+        self._queue: queue.Queue[zenoh.Sample] = joined._queue if joined else queue.Queue(maxsize=capacity)
         self._subscriber: zenoh.Subscriber | None = None
+        self._members: list[ChannelSubscriber] = []  # subscribers joined to this one's queue
+        if joined is not None:
+            joined._members.append(self)
+
+    def undeclare(self) -> None:
+        """Undeclare this subscriber and those joined to its queue."""
+        for member in self._members:
+            member.undeclare()
+        super().undeclare()
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        try:
+            self._queue.put_nowait(sample)
+        except queue.Full:
+            self.dropped += 1
 
     def _attach(self, session: zenoh.Session) -> None:
-        channel = zenoh.handlers.FifoChannel(self.capacity)
-        self._subscriber = session.declare_subscriber(self.key_expr, channel)
+        self._subscriber = session.declare_subscriber(self.key_expr, self._on_sample)
 
     def _drop_declaration(self) -> None:
         subscriber, self._subscriber = self._subscriber, None
@@ -370,22 +390,19 @@ class ChannelSubscriber(_Entity):
 
     def try_recv(self) -> zenoh.Sample | None:
         """The next sample, or None if none is waiting (or the session is not open yet)."""
-        subscriber = self._subscriber
-        if subscriber is None:
+        try:
+            return self._queue.get_nowait()
+        except queue.Empty:
             return None
-        return subscriber.handler.try_recv()
 
     def recv(self, *, timeout_s: float) -> zenoh.Sample | None:
-        """The next sample, waiting up to `timeout_s` (polling every 2 ms); None on timeout."""
-        deadline = time.monotonic() + timeout_s
-        while True:
-            sample = self.try_recv()
-            if sample is not None:
-                return sample
-            remaining = deadline - time.monotonic()
-            if remaining <= 0.0 or self._undeclared:
-                return None
-            time.sleep(min(self._POLL_S, remaining))
+        """The next sample, waiting up to `timeout_s`; None on timeout."""
+        if self._undeclared:
+            return self.try_recv()
+        try:
+            return self._queue.get(timeout=max(timeout_s, 0.0))
+        except queue.Empty:
+            return None
 
     def drain(self, *, max_items: int | None = None) -> list[zenoh.Sample]:
         """Every sample waiting now (at most `max_items`), oldest first, without blocking."""
@@ -425,14 +442,29 @@ def declare_publisher(session: ZenohSession, key: str, *, express: bool = False)
 
 
 def declare_subscriber_channel(
-    session: ZenohSession, key_expr: str, *, capacity: int = 4096
+    session: ZenohSession, key_expr: str, *, capacity: int = 4096, joined: ChannelSubscriber | None = None
 ) -> ChannelSubscriber:
-    """A subscriber on `key_expr` backed by a `zenoh.handlers.FifoChannel` of `capacity` samples."""
+    """A subscriber on `key_expr` whose samples wait in a queue of `capacity` (newest dropped when full).
+
+    With ``joined``, its samples go into that subscriber's queue instead, so one reader can wait on
+    several key expressions at once (``joined.recv`` returns samples of both).
+    """
     if isinstance(capacity, bool) or not isinstance(capacity, int) or capacity < 1:
         raise ValueError(f"subscriber capacity must be a positive integer, got {capacity!r}")
-    subscriber = ChannelSubscriber(session, _checked_key(key_expr), capacity=capacity)
+    subscriber = ChannelSubscriber(session, _checked_key(key_expr), capacity=capacity, joined=joined)
     session._register(subscriber)
     return subscriber
+
+
+def declare_subscriber_channels(
+    session: ZenohSession, key_exprs: Sequence[str], *, capacity: int = 4096
+) -> ChannelSubscriber:
+    """One queue fed by subscribers on every key expression; read (and undeclare) them all through the
+    returned subscriber."""
+    first = declare_subscriber_channel(session, key_exprs[0], capacity=capacity)
+    for key_expr in key_exprs[1:]:
+        declare_subscriber_channel(session, key_expr, capacity=capacity, joined=first)
+    return first
 
 
 def declare_liveliness_token(session: ZenohSession, key: str) -> LivelinessTokenHandle:

@@ -247,11 +247,20 @@ def test_malformed_samples_are_counted_once_logged_per_kind_and_skipped(
     published: list[tuple[str, bytes]] = []
 
     class _Sub:
+        def __init__(self) -> None:
+            self.pending: list[_Sample] = []
+
+        def recv(self, *, timeout_s: float) -> _Sample | None:
+            if not self.pending:
+                if not batches:
+                    stop.set()
+                    return None
+                self.pending = list(batches.pop(0))
+            return self.pending.pop(0)
+
         def drain(self) -> list[_Sample]:
-            if not batches:
-                stop.set()
-                return []
-            return batches.pop(0)
+            out, self.pending = self.pending, []
+            return out
 
         def undeclare(self) -> None:
             pass
@@ -269,7 +278,7 @@ def test_malformed_samples_are_counted_once_logged_per_kind_and_skipped(
 
     from quav_sitl import zenoh_io
 
-    monkeypatch.setattr(zenoh_io, "declare_subscriber_channel", lambda session, key: _Sub())
+    monkeypatch.setattr(zenoh_io, "declare_subscriber_channels", lambda session, keys: _Sub())
     monkeypatch.setattr(zenoh_io, "declare_publisher", lambda session, key, express=False: _Pub(key))
     monkeypatch.setattr(zenoh_io, "declare_liveliness_token", lambda session, key: _Pub(key))
     model = _FakeModel()
