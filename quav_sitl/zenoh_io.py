@@ -365,6 +365,7 @@ class ChannelSubscriber(_Entity):
         self._queue: queue.Queue[zenoh.Sample] = joined._queue if joined else queue.Queue(maxsize=capacity)
         self._subscriber: zenoh.Subscriber | None = None
         self._members: list[ChannelSubscriber] = []  # subscribers joined to this one's queue
+        self._owner = joined or self  # whose queue (and drop count) this is
         if joined is not None:
             joined._members.append(self)
 
@@ -378,7 +379,7 @@ class ChannelSubscriber(_Entity):
         try:
             self._queue.put_nowait(sample)
         except queue.Full:
-            self.dropped += 1
+            self._owner.dropped += 1
 
     def _attach(self, session: zenoh.Session) -> None:
         self._subscriber = session.declare_subscriber(self.key_expr, self._on_sample)

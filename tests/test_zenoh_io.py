@@ -507,3 +507,32 @@ def test_zenoh_error_type_is_what_open_raises() -> None:
         taken = f"tcp/127.0.0.1:{holder.getsockname()[1]}"
         with pytest.raises(zenoh.ZError):
             open_session(ZenohOptions(mode="router", connect=(), listen=(taken,)))
+
+
+def test_joined_subscribers_share_one_queue_and_a_full_queue_drops_the_newest(
+    endpoint: str, start_router: Callable[[str], subprocess.Popen[str]]
+) -> None:
+    from quav_sitl.zenoh_io import declare_subscriber_channels
+
+    start_router(endpoint)
+    options = ZenohOptions(connect=(endpoint,))
+    with open_session(options) as reader_session, open_session(options) as writer_session:
+        assert reader_session.wait_open(timeout_s=10) and writer_session.wait_open(timeout_s=10)
+        reader = declare_subscriber_channels(reader_session, [telemetry_key(1), truth_key(1)], capacity=4)
+        tel = declare_publisher(writer_session, telemetry_key(1))
+        tru = declare_publisher(writer_session, truth_key(1))
+        got: set[str] = set()
+        deadline = time.monotonic() + 10
+        while got != {telemetry_key(1), truth_key(1)} and time.monotonic() < deadline:
+            tel.put(b"t")
+            tru.put(b"r")
+            sample = reader.recv(timeout_s=0.05)  # one queue: either key wakes the reader
+            if sample is not None:
+                got.add(str(sample.key_expr))
+        assert got == {telemetry_key(1), truth_key(1)}
+        reader.drain()
+        for _ in range(20):  # nobody reads: four wait, the rest are dropped and counted
+            tel.put(b"x")
+        wait_until(lambda: reader.dropped + reader._queue.qsize() >= 20, timeout_s=10, what="20 samples")
+        assert reader._queue.qsize() == 4 and reader.dropped >= 16
+        reader.undeclare()
