@@ -43,12 +43,14 @@ def drive(
     core: SimulatorCore,
     firmware: FlightSoftware,
     on_tick: Callable[[Any], bool | None],
+    *,
+    truth_every: int = 0,
 ) -> Counter[str]:
     """Exchange bytes between plant and firmware, in stream order, until the run is over.
 
-    ``on_tick(truth_before)`` is called after every integrated tick with the plant's truth at the tick
-    just answered (taken before integrating); returning True stops the run. Returns what the two
-    parsers rejected.
+    ``on_tick(truth)`` is called after every integrated tick; ``truth`` is the plant's truth at the
+    tick just answered (taken before integrating) on every ``truth_every``-th tick, else None (it costs
+    ~30 µs). Returning True stops the run. Returns what the two parsers rejected.
     """
     to_plant, to_firmware = codec.Parser.create(), codec.Parser.create()
     downstream = core.greeting()  # as on a TCP connection: the plant greets, the firmware says hello
@@ -60,7 +62,12 @@ def drive(
         stop = False
         for msg in to_plant.feed(upstream):
             before = core.answered
-            truth = core.truth() if msg.get_msgId() == codec.MSG_HIL_ACTUATOR_CONTROLS else None
+            due = (
+                truth_every
+                and before % truth_every == 0
+                and msg.get_msgId() == codec.MSG_HIL_ACTUATOR_CONTROLS
+            )
+            truth = core.truth() if due else None
             downstream += core.handle(msg)
             if core.answered != before:
                 stop = bool(on_tick(truth)) or stop
@@ -133,7 +140,7 @@ def run_realistic(
         setup = replace(setup, scenario=replace(sc, duration_s=duration_s))
         sc = setup.scenario
     core = SimulatorCore(setup, vehicle_id=1)
-    firmware = FlightSoftware(setup, controller=controller, state_source=state_source)
+    firmware = FlightSoftware(setup, controller=controller, state_source=state_source, telemetry=False)
     rows: list[tuple[Any, ...]] = []
     sat = {"controller": 0, "allocation": 0, "yaw": 0}
     status = RunStatus.COMPLETED
@@ -144,7 +151,7 @@ def run_realistic(
         sat["controller"] += cmd.thrust_saturated
         sat["allocation"] += alloc.thrust_saturated or alloc.roll_pitch_saturated
         sat["yaw"] += alloc.yaw_saturated
-        if (core.answered - 1) % record_every == 0:
+        if truth is not None:
             rows.append(_row(truth.t_us, firmware, truth))
         pos = core.plant.state.pos_enu_m
         if not all(abs(v) < 1e6 for v in pos):  # also catches NaN
@@ -153,7 +160,7 @@ def run_realistic(
         return False
 
     wall0 = time.perf_counter()
-    drive(core, firmware, record)
+    drive(core, firmware, record, truth_every=record_every)
     ticks = core.answered
     wall = time.perf_counter() - wall0
     arrays = _arrays(rows, len(setup.vehicle.rotors))
