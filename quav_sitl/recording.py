@@ -313,11 +313,18 @@ def _number(cell: str) -> float:
     return float(cell) if cell else math.nan
 
 
+def _text_array(cells: Sequence[str]) -> np.ndarray:
+    """Text cells as an object array of str: numpy's fixed-width str dtype would drop trailing NULs."""
+    out = np.empty(len(cells), dtype=object)
+    out[:] = list(cells)
+    return out
+
+
 def _column_array(kind: str | None, cells: Sequence[str], where: tuple[str, str, list[int]]) -> np.ndarray:
     """One column's cells as an array of the column's kind; `where` (file, column, row lines) for errors."""
     name, column, row_lines = where
     if kind == "str":
-        return np.array(cells, dtype=str)
+        return _text_array(cells)
     if kind in ("int", "bool") and all(cells):
         convert, dtype, what = int, np.int64, "an integer"
     else:  # numbers, and integer columns with empty cells (e.g. the telemetry side of a truth-only row)
@@ -326,7 +333,7 @@ def _column_array(kind: str | None, cells: Sequence[str], where: tuple[str, str,
         return np.array([convert(cell) for cell in cells], dtype=dtype)
     except (ValueError, OverflowError):
         if kind is None:
-            return np.array(cells, dtype=str)
+            return _text_array(cells)
         for cell, line in zip(cells, row_lines, strict=True):
             try:
                 np.array([convert(cell)], dtype=dtype)

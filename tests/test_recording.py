@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from quav_sitl import schema
@@ -59,7 +59,7 @@ def _assert_column_equal(got: np.ndarray, want: list[Any], column: str) -> None:
     elif got.dtype.kind == "i":
         assert got.tolist() == [int(w) for w in want], column
     else:
-        assert got.dtype.kind == "U", column
+        assert got.dtype.kind == "O" and all(type(v) is str for v in got), column
         assert got.tolist() == ["" if w is None else w for w in want], column
 
 
@@ -89,7 +89,7 @@ def test_recording_reads_back_exactly_with_typed_columns(tmp_path: Path) -> None
     assert {dtypes[c] for c in ("vehicle", "run_id", "seq", "t_us", "armed")} == {"i"}
     assert recording.data["seq"].dtype == np.int64
     assert {dtypes[c] for c in ("t_s", "pos_enu_m_0", "sigma1_0", "motor_cmd_3", "mass_hat_kg", "gain")} == {"f"}
-    assert {dtypes[c] for c in ("mode", "state_source", "note")} == {"U"}
+    assert {dtypes[c] for c in ("mode", "state_source", "note")} == {"O"}
     assert recording.data["armed"].tolist() == [1, 1, 0, 1, 1]
 
 
@@ -117,6 +117,7 @@ def test_every_truncation_reads_a_prefix_of_the_rows(tmp_path: Path) -> None:
 
 @settings(max_examples=50, deadline=None)
 @given(st.lists(st.tuples(st.text(), st.floats(allow_nan=False) | st.none()), min_size=1, max_size=5))
+@example([("\x00", 1.0)])  # numpy's str dtype drops trailing NULs: found by this test in CI
 def test_any_strings_and_floats_round_trip(rows: list[tuple[str, float | None]]) -> None:
     with tempfile.TemporaryDirectory() as directory:
         path = Path(directory) / "strings.csv"
@@ -150,7 +151,7 @@ def test_schema_columns_are_typed_for_every_record_type(tmp_path: Path) -> None:
     with CsvRecordingWriter(path, columns, metadata={}) as writer:
         writer.write_row([1, 0, 0.02, 20_000, "warning", 0.6, 0.5, 1.0, "12", 1.5, 1, 0.25, 0.02])
     data = read_csv_recording(path).data
-    assert data["message"].dtype.kind == "U" and data["message"].tolist() == ["12"]  # a str column stays str
+    assert data["message"].dtype.kind == "O" and data["message"].tolist() == ["12"]  # a str column stays str
     assert data["level"].tolist() == ["warning"]
     assert data["t_us"].dtype == np.int64 and data["true_vehicle"].dtype == np.int64
     assert data["true_mass_kg"].dtype == data["err_norm_pred_m_0"].dtype == data["dt_s"].dtype == np.float64
