@@ -123,6 +123,7 @@ class FlightSoftware:
         self._run_announced = False
         self._truth_after_sensor = False
         self._deferred_sensor = None
+        self._tick_messages.clear()  # a half tick from the last connection is not this one's
         return self.hello()
 
     def handle(self, msg: Any) -> bytes:
