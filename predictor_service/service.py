@@ -294,24 +294,9 @@ def run(args: argparse.Namespace) -> int:
     return main(build_config(PredictorConfig, args))
 
 
-def _parser() -> argparse.ArgumentParser:
-    from quav_sitl.options import add_common_arguments
-
-    parser = argparse.ArgumentParser(prog="quav predictor", description=__doc__.splitlines()[0])
-    add_common_arguments(parser, instance=False, duration=False)
-    add_arguments(parser)
-    return parser
-
-
-if __name__ == "__main__":
+if __name__ == "__main__":  # the same as `quav predictor`
     import sys
 
-    from quav_sitl.config import ConfigError
+    from quav_sitl.cli import main as quav
 
-    try:
-        sys.exit(run(_parser().parse_args()))
-    except ConfigError as exc:
-        print(f"quav predictor: error: {exc}", file=sys.stderr)
-        sys.exit(2)
-    except KeyboardInterrupt:
-        sys.exit(0)
+    sys.exit(quav(["predictor", *sys.argv[1:]]))

@@ -135,22 +135,9 @@ def run(args: argparse.Namespace) -> int:
     return main(build_config(AlertsConfig, args))
 
 
-def _parser() -> argparse.ArgumentParser:
-    from quav_sitl.options import add_common_arguments
+if __name__ == "__main__":  # the same as `quav alerts`
+    import sys
 
-    parser = argparse.ArgumentParser(prog="quav alerts", description=__doc__.splitlines()[0])
-    add_common_arguments(parser, instance=False, duration=False)
-    add_arguments(parser)
-    return parser
+    from quav_sitl.cli import main as quav
 
-
-if __name__ == "__main__":
-    from quav_sitl.config import ConfigError
-
-    try:
-        sys.exit(run(_parser().parse_args()))
-    except ConfigError as exc:
-        print(f"quav alerts: error: {exc}", file=sys.stderr)
-        sys.exit(2)
-    except KeyboardInterrupt:
-        sys.exit(0)
+    sys.exit(quav(["alerts", *sys.argv[1:]]))

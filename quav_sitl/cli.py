@@ -168,6 +168,15 @@ def _sub_parser(command: Subcommand) -> argparse.ArgumentParser:
     return parser
 
 
+def subcommand_parser(name: str) -> argparse.ArgumentParser:
+    """The full parser of ``quav NAME`` (common options and the subcommand's own), as `main` uses it."""
+    command = next(c for c in SUBCOMMANDS if c.name == name)
+    parser = _sub_parser(command)
+    if command.module:
+        importlib.import_module(command.module).add_arguments(parser)
+    return parser
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``quav`` console script."""
     argv = list(sys.argv[1:] if argv is None else argv)

@@ -22,7 +22,7 @@ import pytest
 
 from predictor_service import alerting, service
 from predictor_service.alerting import AlertLevel, AlertState, PushResult, Thresholds, VehicleTracker
-from quav_sitl import schema
+from quav_sitl import cli, schema
 from quav_sitl.config import ConfigError, from_mapping
 
 REPO = Path(__file__).resolve().parents[1]
@@ -409,7 +409,7 @@ def test_predictor_raises_warning_then_critical_on_a_ramp_end_to_end() -> None:
 def test_predictor_command_line_builds_its_config() -> None:
     from quav_sitl.options import build_config
 
-    args = service._parser().parse_args(
+    args = cli.subcommand_parser("predictor").parse_args(
         [
             "--vehicles",
             "1,2,5",
@@ -425,7 +425,7 @@ def test_predictor_command_line_builds_its_config() -> None:
     assert config.vehicles == (1, 2, 5) and config.warning_m == 0.4 and config.consecutive == 5
     assert config.thresholds_for(2) == Thresholds(0.4, 2.0, 0.2)
     with pytest.raises(SystemExit):
-        service._parser().parse_args(["--vehicles", "1,x"])
+        cli.subcommand_parser("predictor").parse_args(["--vehicles", "1,x"])
 
 
 def test_alerts_command_line_and_line_format() -> None:
@@ -433,7 +433,7 @@ def test_alerts_command_line_and_line_format() -> None:
     from quav_sitl.options import build_config
 
     config = build_config(
-        alerts_cli.AlertsConfig, alerts_cli._parser().parse_args(["--vehicle", "3", "--forecasts"])
+        alerts_cli.AlertsConfig, cli.subcommand_parser("alerts").parse_args(["--vehicle", "3", "--forecasts"])
     )
     assert config.keys() == ["quav/3/alerts", "quav/3/forecast"]
     assert alerts_cli.AlertsConfig().keys() == ["quav/*/alerts"]
