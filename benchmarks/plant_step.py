@@ -4,7 +4,11 @@
 
 - ``rk4_step_us_median``: one 1 kHz rotor-model physics step of one vehicle (`Plant.step_physics`);
 - ``sensor_tick_us_median``: one 250 Hz tick as the SITL plant runs it: `Plant.advance_tick` (four RK4
-  steps) plus `Plant.sensors()` (HIL_SENSOR contents, realistic noise);
+  steps) plus `Plant.sensors()` (HIL_SENSOR contents, realistic noise), timed inside a closed-loop
+  loopback flight (the SMC on the estimator flies the scenario: the plant's real workload);
+- ``sensor_tick_us_median_uncontrolled``: the same two calls on a plant held by constant hover voltages,
+  which the scenario's disturbances tumble to the ground within seconds (half its ticks are then
+  grounded ones — a slower path), kept for comparison with earlier figures;
 - ``batched_vehicle_steps_per_s``: vehicle-steps per second of `BatchedPlant.step_physics`, N = 1, 64, 1024.
 
 Measured on ``sitl-time-varying`` (every term active: rotors, eq. 62 force, scaled eq. 63 torque through
@@ -36,6 +40,38 @@ def _median_us(fn, n: int) -> float:
     return statistics.median(samples) * 1e6
 
 
+def _in_flight_tick_us(setup, ticks: int) -> float:
+    """Median of advance_tick + sensors per tick while the SITL flight software flies the plant."""
+    from firmware_bridge.flight import FlightSoftware
+    from firmware_bridge.loopback import drive
+    from quav_sitl.sitl.core import SimulatorCore
+
+    core = SimulatorCore(setup)
+    firmware = FlightSoftware(setup, telemetry=False)
+    plant = core.plant
+    advance, sensors = plant.advance_tick, plant.sensors
+    per_tick: list[float] = []
+    pending = [0.0]
+
+    def timed_advance(command):  # instance attributes shadow the methods for this one plant
+        t0 = time.perf_counter()
+        state = advance(command)
+        pending[0] = time.perf_counter() - t0
+        return state
+
+    def timed_sensors(rng=None):
+        t0 = time.perf_counter()
+        sample = sensors(rng)
+        if pending[0]:
+            per_tick.append(pending[0] + time.perf_counter() - t0)
+            pending[0] = 0.0
+        return sample
+
+    plant.advance_tick, plant.sensors = timed_advance, timed_sensors
+    drive(core, firmware, lambda truth: core.answered >= ticks)
+    return statistics.median(per_tick) * 1e6
+
+
 def _hover_cmd(setup):
     mass = setup.scenario.mass.mass_at(0.0)
     return rotor_command_for_wrench(setup.vehicle, mass * setup.vehicle.gravity_mps2, (0.002, -0.001, 0.001))
@@ -54,7 +90,8 @@ def main(*, quick: bool = False) -> dict[str, object]:
         p.advance_tick(cmd)
         p.sensors()
 
-    out["sensor_tick_us_median"] = round(_median_us(tick, n), 2)
+    out["sensor_tick_us_median"] = round(_in_flight_tick_us(setup, 1500 if quick else 15000), 2)
+    out["sensor_tick_us_median_uncontrolled"] = round(_median_us(tick, n), 2)
     hover = load_setup("hover")
     hplant = Plant(hover)
     hcmd = _hover_cmd(hover)
