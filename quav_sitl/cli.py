@@ -41,7 +41,7 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         "run the whole stack: router, plants, controllers, predictor",
         "Start `quav router`, a plant and a controller per vehicle and one predictor as processes, wait "
         "until each is ready, print the ground-station URLs, and stop them all on Ctrl-C.",
-        None,
+        "quav_sitl.up",
         9,
     ),
     Subcommand(

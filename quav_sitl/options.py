@@ -42,6 +42,19 @@ def _positive_float(text: str) -> float:
     return value
 
 
+def speed_argument(text: str) -> float | str:
+    """``--speed``: ``max`` (as fast as the lockstep goes) or a sim/wall ratio > 0 (1.0 = real time)."""
+    if text == "max":
+        return text
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected 'max' or a number, got {text!r}") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
+    return value
+
+
 def add_common_arguments(
     parser: argparse.ArgumentParser,
     *,

@@ -21,7 +21,7 @@ from typing import Any
 
 from quav_sitl import schema
 from quav_sitl.config import InvalidValue
-from quav_sitl.options import build_config
+from quav_sitl.options import build_config, speed_argument
 from quav_sitl.params import load_setup
 from quav_sitl.recording import CsvRecordingWriter
 from quav_sitl.sitl import codec
@@ -293,7 +293,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--speed",
         default=sup,
-        type=_speed,
+        type=speed_argument,
         help="'max' (as fast as the controller answers) or a sim/wall ratio (1.0)",
     )
     parser.add_argument("--repeat", type=int, default=sup, help="runs to fly before exiting (1; 0 = forever)")
@@ -306,18 +306,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=sup,
         help="do not publish truth on zenoh",
     )
-
-
-def _speed(text: str) -> float | str:
-    if text == "max":
-        return text
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected 'max' or a number, got {text!r}") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
-    return value
 
 
 def run(args: argparse.Namespace) -> int:

@@ -1,0 +1,381 @@
+"""`quav up`: the whole stack as child processes (DESIGN.md §9, issue 9 item 1, first slice).
+
+It starts `quav router` (unless ``--no-router``), one predictor (unless ``--no-predictor``; before
+the vehicles, so that it sees each flight from its start), then per vehicle a plant (``--instance i``,
+TCP 4560+i) and a controller, each as
+``python -m quav_sitl.cli ...`` in its own process group with its output piped. Readiness is awaited with
+deadlines, never fixed sleeps: the router's TCP port accepts connections, each plant logs "plant
+listening on tcp", each controller logs "connected to the plant", the predictor logs "serving". Every
+child's log lines are forwarded to our stderr with a prefix (``[plant-1] ``). Then a status table with
+the pids and the URLs a user needs is printed to stdout.
+
+The stack stops (SIGINT to every child, up to 2 s in total, then SIGKILL, everything reaped) on
+SIGINT/SIGTERM or when every plant has flown its run (exit 0), or when a child dies unexpectedly (a
+non-zero exit, or the router/predictor exiting at all: logged as ``quav up: NAME exited with code N``,
+exit 1).
+
+Left for later slices: distinct spawn offsets (every vehicle flies the scenario as shipped), the
+ground-station link (``--gcs``; the URLs are printed but nothing serves them yet), ``--model``,
+restarting a part that died, and heartbeat / liveliness-token readiness.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import IO
+
+from quav_sitl.config import InvalidValue
+from quav_sitl.options import build_config, speed_argument
+from quav_sitl.zenoh_io import ZenohOptions
+
+__all__ = ["UpConfig", "add_arguments", "main", "run"]
+
+BASE_PORT = 4560
+GCS_PORT = 14550
+GCS_INSTANCE_BASE_PORT = 14540
+DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
+STOP_GRACE_S = 2.0
+_POLL_S = 0.05
+_ENDPOINT_RE = re.compile(r"^tcp/(?P<host>\[[^\]]+\]|[^:/]+):(?P<port>\d+)$")
+
+_log = logging.getLogger("quav.up")
+
+
+@dataclass(frozen=True)
+class UpConfig:
+    scenario: str = "sitl-time-varying"
+    vehicles: int = 1
+    instance: int = 0  # the first vehicle's instance; vehicle k (0-based) is instance + k
+    speed: float | str = "max"
+    state_source: str = "estimate"
+    router: bool = True
+    predictor: bool = True
+    ready_timeout_s: float = 60.0  # wall seconds for the whole stack to become ready
+    duration_s: float | None = None  # sim seconds, passed to plants and controllers
+    log_level: str = "INFO"
+    zenoh: ZenohOptions = field(default_factory=ZenohOptions)
+
+    def __post_init__(self) -> None:
+        if self.vehicles < 1:
+            raise InvalidValue("vehicles", f"must be >= 1, got {self.vehicles}")
+        if self.instance < 0:
+            raise InvalidValue("instance", f"must be >= 0, got {self.instance}")
+        if isinstance(self.speed, str) and self.speed != "max":
+            raise InvalidValue("speed", f"must be 'max' or a number > 0, got {self.speed!r}")
+        if not isinstance(self.speed, str) and not self.speed > 0:
+            raise InvalidValue("speed", f"must be 'max' or a number > 0, got {self.speed!r}")
+        if self.state_source not in ("estimate", "truth"):
+            raise InvalidValue("state_source", f"must be 'estimate' or 'truth', got {self.state_source!r}")
+        if not self.ready_timeout_s > 0:
+            raise InvalidValue("ready_timeout_s", f"must be > 0, got {self.ready_timeout_s}")
+        if self.router:
+            for endpoint in self.router_endpoints:
+                if not _ENDPOINT_RE.match(endpoint):
+                    raise InvalidValue("zenoh.listen", f"the router needs tcp/HOST:PORT, got {endpoint!r}")
+
+    @property
+    def instances(self) -> tuple[int, ...]:
+        return tuple(range(self.instance, self.instance + self.vehicles))
+
+    @property
+    def router_endpoints(self) -> tuple[str, ...]:
+        """Where our router listens: ``--zenoh-listen``, default tcp/127.0.0.1:7447."""
+        return self.zenoh.listen or (DEFAULT_ROUTER,)
+
+    @property
+    def connect_endpoints(self) -> tuple[str, ...]:
+        """Where the children connect: our router, or (``--no-router``) ``--zenoh-connect``."""
+        return self.router_endpoints if self.router else self.zenoh.connect
+
+
+@dataclass
+class Child:
+    """One child process, its readiness and its log forwarder."""
+
+    name: str
+    kind: str  # router, plant, controller, predictor
+    argv: list[str]
+    ready_line: str | None = None  # a substring of a log line that means ready
+    ready_port: tuple[str, int] | None = None  # or a TCP port that accepts connections
+    process: subprocess.Popen[bytes] | None = None
+    ready: threading.Event = field(default_factory=threading.Event)
+    reader: threading.Thread | None = None
+
+    @property
+    def pid(self) -> int:
+        assert self.process is not None
+        return self.process.pid
+
+    def state(self) -> str:
+        if self.process is None:
+            return "not started"
+        code = self.process.poll()
+        if code is not None:
+            return f"exited ({code})"
+        return "ready" if self.ready.is_set() else "starting"
+
+
+def _endpoint_address(endpoint: str) -> tuple[str, int]:
+    match = _ENDPOINT_RE.match(endpoint)
+    if match is None:
+        raise ValueError(f"expected tcp/HOST:PORT, got {endpoint!r}")
+    return match["host"].strip("[]"), int(match["port"])
+
+
+def _port_accepts(address: tuple[str, int]) -> bool:
+    try:
+        with socket.create_connection(address, timeout=0.2):
+            return True
+    except OSError:
+        return False
+
+
+def _forward(child: Child, stream: IO[bytes], out: IO[str]) -> None:
+    """Copy the child's lines to ``out`` with a prefix, and watch for its ready line."""
+    prefix = f"[{child.name}] "
+    for raw in iter(stream.readline, b""):
+        line = raw.decode("utf-8", errors="replace").rstrip("\n")
+        if child.ready_line is not None and child.ready_line in line:
+            child.ready.set()
+        try:
+            out.write(prefix + line + "\n")
+            out.flush()
+        except (OSError, ValueError):
+            pass
+    stream.close()
+
+
+def plan(config: UpConfig) -> list[Child]:
+    """The children of the stack: router, plants, controllers, predictor (started router first, then
+    the predictor, the plants and the controllers)."""
+    base = [sys.executable, "-m", "quav_sitl.cli"]
+    zenoh_args: list[str] = []
+    for endpoint in config.connect_endpoints:
+        zenoh_args += ["--zenoh-connect", endpoint]
+    common = ["--log-level", config.log_level]
+    duration = [] if config.duration_s is None else ["--duration", repr(config.duration_s)]
+    children: list[Child] = []
+    if config.router:
+        listen: list[str] = []
+        for endpoint in config.router_endpoints:
+            listen += ["--zenoh-listen", endpoint]
+        address = _endpoint_address(config.router_endpoints[0])
+        children.append(Child("router", "router", [*base, "router", *listen, *common], ready_port=address))
+    for i in config.instances:
+        argv = [*base, "plant", "--instance", str(i), "--scenario", config.scenario,
+                "--speed", str(config.speed), *duration, *zenoh_args, *common]  # fmt: skip
+        children.append(Child(f"plant-{i + 1}", "plant", argv, ready_line="plant listening on tcp"))
+    for i in config.instances:
+        argv = [*base, "controller", "--instance", str(i), "--scenario", config.scenario,
+                "--state-source", config.state_source, *duration, *zenoh_args, *common]  # fmt: skip
+        children.append(Child(f"controller-{i + 1}", "controller", argv, ready_line="connected to the plant"))
+    if config.predictor:
+        argv = [*base, "predictor", *zenoh_args, *common]
+        children.append(Child("predictor", "predictor", argv, ready_line="serving"))
+    return children
+
+
+def _start(child: Child, *, out: IO[str]) -> None:
+    child.process = subprocess.Popen(
+        child.argv,
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        process_group=0,
+    )
+    assert child.process.stdout is not None
+    child.reader = threading.Thread(
+        target=_forward, args=(child, child.process.stdout, out), name=f"quav-up-{child.name}", daemon=True
+    )
+    child.reader.start()
+    _log.info("started %s (pid %d)", child.name, child.pid)
+
+
+def _failed(children: Sequence[Child], *, finished_ok: Callable[[Child], bool]) -> Child | None:
+    """The first child that died unexpectedly, if any."""
+    for child in children:
+        if child.process is None:
+            continue
+        code = child.process.poll()
+        if code is None:
+            continue
+        if code != 0 or not finished_ok(child):
+            return child
+    return None
+
+
+def _wait_ready(children: Sequence[Child], *, deadline: float, stop: threading.Event) -> str | None:
+    """Wait until every child is ready; a message if one dies, the deadline passes, or ``stop``."""
+    while True:
+        pending = []
+        for child in children:
+            if child.ready.is_set():
+                continue
+            if child.ready_port is not None and _port_accepts(child.ready_port):
+                child.ready.set()
+                continue
+            assert child.process is not None
+            code = child.process.poll()
+            if code is not None:
+                return f"{child.name} exited with code {code} before it was ready"
+            pending.append(child.name)
+        if not pending:
+            return None
+        if time.monotonic() >= deadline:
+            return f"timed out waiting for {', '.join(pending)} to be ready"
+        if stop.wait(_POLL_S):
+            return None
+
+
+def stop_all(children: Sequence[Child], *, grace_s: float = STOP_GRACE_S) -> None:
+    """SIGINT every child's process group, wait up to ``grace_s`` in total, SIGKILL the rest, reap all."""
+    started = [c for c in children if c.process is not None]
+    for child in started:
+        assert child.process is not None
+        if child.process.poll() is None:
+            _signal_group(child, signal.SIGINT)
+    deadline = time.monotonic() + grace_s
+    for child in started:
+        assert child.process is not None
+        try:
+            child.process.wait(timeout=max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            pass
+    for child in started:
+        assert child.process is not None
+        if child.process.poll() is None:
+            _log.warning("%s did not stop within %.1f s; killing it", child.name, grace_s)
+        _signal_group(child, signal.SIGKILL)  # also any grandchild left in its group
+        child.process.wait()
+    for child in started:
+        if child.reader is not None:
+            child.reader.join(timeout=1.0)
+
+
+def _signal_group(child: Child, sig: signal.Signals) -> None:
+    try:
+        os.killpg(child.pid, sig)
+    except (ProcessLookupError, PermissionError):
+        pass
+
+
+def status_table(config: UpConfig, children: Sequence[Child]) -> str:
+    """The table printed once the stack is ready: processes, then the URLs a user needs."""
+    rows = [("PROCESS", "PID", "STATE")]
+    rows += [(c.name, str(c.pid) if c.process else "-", c.state()) for c in children]
+    width = [max(len(r[k]) for r in rows) for k in range(3)]
+    lines = ["quav up: the stack is ready", ""]
+    lines += [f"  {r[0]:<{width[0]}}  {r[1]:>{width[1]}}  {r[2]}" for r in rows]
+    zenoh = ", ".join(config.connect_endpoints)
+    lines += ["", f"  zenoh:          {zenoh}"]
+    for i in config.instances:
+        lines.append(
+            f"  vehicle {i + 1}:      ground station udp 127.0.0.1:{GCS_PORT} and udp 127.0.0.1:"
+            f"{GCS_INSTANCE_BASE_PORT + i} (not implemented yet: no ground-station link is served)"
+        )
+    lines.append(f"  alerts:         quav alerts --zenoh-connect {config.connect_endpoints[0]}")
+    lines.append("  stop:           Ctrl-C")
+    return "\n".join(lines) + "\n"
+
+
+def main(
+    config: UpConfig,
+    *,
+    stop: threading.Event | None = None,
+    out: IO[str] | None = None,
+    log_out: IO[str] | None = None,
+) -> int:
+    """`quav up`: run the stack until SIGINT/SIGTERM, ``stop``, the plants' runs end, or a child dies."""
+    from quav_sitl.process import setup_logging, stop_on_signals
+
+    setup_logging(config.log_level, name="quav.up")
+    out = sys.stdout if out is None else out
+    log_out = sys.stderr if log_out is None else log_out
+    children = plan(config)
+    with stop_on_signals(stop) as stopping:
+        try:
+            return _supervise(config, children, stop=stopping, out=out, log_out=log_out)
+        finally:
+            stop_all(children)
+            _log.info("stack stopped")
+
+
+def _supervise(
+    config: UpConfig, children: list[Child], *, stop: threading.Event, out: IO[str], log_out: IO[str]
+) -> int:
+    deadline = time.monotonic() + config.ready_timeout_s
+    # Start in groups and wait for each group. The predictor (slow to import torch) comes before the
+    # plants so that it forecasts the whole flight: at --speed max a run starts as soon as its
+    # controller connects, and the controllers come last.
+    for kind in ("router", "predictor", "plant", "controller"):
+        group = [c for c in children if c.kind == kind]
+        for child in group:
+            _start(child, out=log_out)
+        problem = _wait_ready(group, deadline=deadline, stop=stop)
+        if problem is not None:
+            _log.error("quav up: %s", problem)
+            return 1
+        if stop.is_set():
+            return 0
+    out.write(status_table(config, children))
+    out.flush()
+
+    def finished_ok(child: Child) -> bool:  # plants and controllers end after their run
+        return child.kind in ("plant", "controller")
+
+    plants = [c for c in children if c.kind == "plant"]
+    while not stop.wait(_POLL_S * 2):
+        dead = _failed(children, finished_ok=finished_ok)
+        if dead is not None:
+            assert dead.process is not None
+            _log.error("quav up: %s exited with code %s", dead.name, dead.process.returncode)
+            return 1
+        if all(p.process is not None and p.process.poll() is not None for p in plants):
+            _log.info("every plant has flown its run; stopping the stack")
+            return 0
+    return 0
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sup = argparse.SUPPRESS
+    parser.add_argument("--scenario", default=sup, help="scenario every vehicle flies (sitl-time-varying)")
+    parser.add_argument("--vehicles", type=int, metavar="N", default=sup, help="number of vehicles (1)")
+    parser.add_argument(
+        "--speed", default=sup, type=speed_argument, help="'max' or a sim/wall ratio, for every plant (max)"
+    )
+    parser.add_argument(
+        "--state-source", choices=("estimate", "truth"), default=sup,
+        help="what the controllers fly on (estimate)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--no-router", dest="router", action="store_false", default=sup,
+        help="do not start a router; the children connect to --zenoh-connect",
+    )  # fmt: skip
+    parser.add_argument(
+        "--no-predictor", dest="predictor", action="store_false", default=sup, help="do not start a predictor"
+    )
+    parser.add_argument(
+        "--ready-timeout", dest="ready_timeout_s", type=float, metavar="S", default=sup,
+        help="wall seconds for the whole stack to become ready (60)",
+    )  # fmt: skip
+
+
+def run(args: argparse.Namespace) -> int:
+    return main(build_config(UpConfig, args))
+
+
+if __name__ == "__main__":  # the same as `quav up`
+    from quav_sitl.cli import main as quav
+
+    sys.exit(quav(["up", *sys.argv[1:]]))

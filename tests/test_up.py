@@ -1,0 +1,217 @@
+"""`quav up` (issue 9 item 1, first slice): the whole stack as processes, ready, flying, stopped cleanly."""
+
+from __future__ import annotations
+
+import os
+import queue
+import re
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from quav_sitl import cli, up
+from quav_sitl.options import build_config
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def _port_is_free(port: int) -> bool:
+    """Free to listen on as the plant does (SO_REUSEADDR: a closed run's TIME_WAIT does not count)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            sock.bind(("127.0.0.1", port))
+            sock.listen(1)
+        except OSError:
+            return False
+    return True
+
+
+def _parse(argv: list[str]) -> up.UpConfig:
+    return build_config(up.UpConfig, cli.subcommand_parser("up").parse_args(argv))
+
+
+def test_config_from_flags() -> None:
+    config = _parse(["--vehicles", "2", "--instance", "3", "--zenoh-listen", "tcp/127.0.0.1:17000",
+                     "--no-predictor", "--speed", "2", "--duration", "5"])  # fmt: skip
+    assert config.instances == (3, 4)
+    assert config.connect_endpoints == ("tcp/127.0.0.1:17000",)
+    names = [c.name for c in up.plan(config)]
+    assert names == ["router", "plant-4", "plant-5", "controller-4", "controller-5"]
+    plant = up.plan(config)[1].argv
+    assert plant[plant.index("--instance") + 1] == "3" and plant[plant.index("--speed") + 1] == "2.0"
+    assert plant[plant.index("--zenoh-connect") + 1] == "tcp/127.0.0.1:17000"
+    no_router = _parse(["--no-router", "--zenoh-connect", "tcp/10.0.0.1:7447"])
+    assert [c.kind for c in up.plan(no_router)] == ["plant", "controller", "predictor"]
+    assert no_router.connect_endpoints == ("tcp/10.0.0.1:7447",)
+
+
+@pytest.mark.parametrize("argv", [["--vehicles", "0"], ["--ready-timeout", "0"]])
+def test_bad_options_are_config_errors(argv: list[str]) -> None:
+    from quav_sitl.config import ConfigError
+
+    with pytest.raises(ConfigError):
+        _parse(argv)
+
+
+def _lines(proc: subprocess.Popen[str], deadline: float) -> Iterator[str]:
+    """Lines of ``proc``'s stdout until EOF or ``deadline`` (a reader thread: no buffering surprises)."""
+    assert proc.stdout is not None
+    lines: queue.Queue[str | None] = queue.Queue()
+    stdout = proc.stdout
+
+    def read() -> None:
+        for line in stdout:
+            lines.put(line)
+        lines.put(None)
+
+    threading.Thread(target=read, daemon=True).start()
+    while (remaining := deadline - time.monotonic()) > 0:
+        try:
+            line = lines.get(timeout=remaining)
+        except queue.Empty:
+            return
+        if line is None:
+            return
+        yield line
+
+
+@pytest.mark.slow
+def test_up_two_vehicles_fly_and_stop_cleanly(tmp_path: Path) -> None:
+    from quav_sitl import zenoh_io
+    from quav_sitl.zenoh_io import ZenohOptions
+
+    for port in (4560, 4561):
+        if not _port_is_free(port):
+            pytest.fail(
+                f"TCP port {port} (the plant of instance {port - 4560}) is in use; free it to run this test"
+            )
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    argv = ["--vehicles", "2", "--speed", "max", "--duration", "20", "--zenoh-listen", endpoint]
+    stderr_path = tmp_path / "up.stderr"
+    pids: dict[str, int] = {}
+    seen: set[int] = set()
+    with stderr_path.open("w") as stderr:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "quav_sitl.cli", "up", *argv], stdout=subprocess.PIPE, stderr=stderr, text=True
+        )
+    try:
+        # Subscribe as soon as the router accepts (the predictor starts before the vehicles), so that
+        # no sample of a fast (--speed max) flight is missed.
+        router = ("127.0.0.1", int(endpoint.rsplit(":", 1)[1]))
+        deadline = time.monotonic() + 30.0
+        while not up._port_accepts(router):
+            assert time.monotonic() < deadline, f"router never listened:\n{stderr_path.read_text()}"
+            assert proc.poll() is None, f"quav up exited early:\n{stderr_path.read_text()}"
+            time.sleep(0.05)
+        with zenoh_io.open_session(ZenohOptions(connect=(endpoint,))) as session:
+            sub = zenoh_io.declare_subscriber_channels(session, ["quav/1/telemetry", "quav/2/telemetry"])
+            table = ""
+            for line in _lines(proc, time.monotonic() + 45.0):
+                table += line
+                match = re.match(r"^\s+((?:router|plant|controller|predictor)\S*)\s+(\d+)\s", line)
+                if match:
+                    pids[match[1]] = int(match[2])
+                if line.startswith("  alerts:"):
+                    break
+            assert "alerts:" in table, (
+                f"no status table; stdout {table!r}; stderr:\n{stderr_path.read_text()}"
+            )
+            assert set(pids) == {"router", "plant-1", "plant-2", "controller-1", "controller-2", "predictor"}
+            assert f"quav alerts --zenoh-connect {endpoint}" in table
+            assert "udp 127.0.0.1:14550" in table and "14541" in table
+
+            deadline = time.monotonic() + 15.0
+            while seen != {1, 2} and time.monotonic() < deadline:
+                sample = sub.recv(timeout_s=0.5)
+                if sample is not None:
+                    vehicle = zenoh_io.vehicle_from_key(str(sample.key_expr))
+                    if vehicle is not None:
+                        seen.add(vehicle)
+            assert seen == {1, 2}, f"telemetry seen from {seen}; stderr:\n{stderr_path.read_text()}"
+            assert proc.poll() is None, "the stack stopped before SIGINT"
+
+            proc.send_signal(signal.SIGINT)
+            assert proc.wait(timeout=5.0) == 0, stderr_path.read_text()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    for name, pid in pids.items():
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)
+            pytest.fail(f"{name} (pid {pid}) is still alive")
+    log = stderr_path.read_text()
+    assert "[plant-1] " in log and "[controller-2] " in log and "[router] " in log and "[predictor] " in log
+
+
+def test_stop_all_kills_what_ignores_sigint() -> None:
+    child = up.Child("stubborn", "plant", [sys.executable, "-c",
+                     "import signal, sys, time; signal.signal(signal.SIGINT, signal.SIG_IGN); "
+                     "print('up', flush=True); time.sleep(60)"], ready_line="up")  # fmt: skip
+    sink = _Sink()
+    up._start(child, out=sink)
+    assert child.ready.wait(10.0)
+    started = time.monotonic()
+    up.stop_all([child], grace_s=0.5)
+    assert time.monotonic() - started < 3.0
+    assert child.process is not None and child.process.returncode == -signal.SIGKILL
+    assert "[stubborn] up" in sink.text
+
+
+class _Sink:
+    def __init__(self) -> None:
+        self.text = ""
+        self._lock = threading.Lock()
+
+    def write(self, text: str) -> int:
+        with self._lock:
+            self.text += text
+        return len(text)
+
+    def flush(self) -> None:
+        pass
+
+
+@pytest.mark.slow
+def test_up_reports_a_child_that_dies_and_stops_the_stack(tmp_path: Path) -> None:
+    if not _port_is_free(4560):
+        pytest.fail("TCP port 4560 (the plant of instance 0) is in use; free it to run this test")
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    argv = ["--no-predictor", "--speed", "1", "--duration", "60", "--zenoh-listen", endpoint]
+    stderr_path = tmp_path / "up.stderr"
+    with stderr_path.open("w") as stderr:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "quav_sitl.cli", "up", *argv], stdout=subprocess.PIPE, stderr=stderr, text=True
+        )
+    pids: dict[str, int] = {}
+    try:
+        for line in _lines(proc, time.monotonic() + 45.0):
+            match = re.match(r"^\s+((?:router|plant|controller)\S*)\s+(\d+)\s", line)
+            if match:
+                pids[match[1]] = int(match[2])
+            if line.startswith("  alerts:"):
+                break
+        assert set(pids) == {"router", "plant-1", "controller-1"}, stderr_path.read_text()
+        os.kill(pids["controller-1"], signal.SIGKILL)
+        assert proc.wait(timeout=5.0) == 1, stderr_path.read_text()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert f"quav up: controller-1 exited with code {-signal.SIGKILL}" in stderr_path.read_text()
+    for name, pid in pids.items():
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)
+            pytest.fail(f"{name} (pid {pid}) is still alive")
