@@ -20,13 +20,12 @@ from typing import Any
 
 from quav_sitl import schema
 from quav_sitl.config import InvalidValue
-from quav_sitl.options import build_config
+from quav_sitl.options import build_config, plant_port, vehicle_id
 from quav_sitl.params import load_setup
 from quav_sitl.recording import CsvRecordingWriter
 from quav_sitl.sitl import codec
 from quav_sitl.zenoh_io import ZenohOptions
 
-BASE_PORT = 4560
 _POLL_S = 0.05
 _BACKOFF_INITIAL_S = 0.05
 _BACKOFF_MAX_S = 1.0
@@ -56,11 +55,11 @@ class ControllerConfig:
 
     @property
     def tcp_port(self) -> int:
-        return BASE_PORT + self.instance if self.port is None else self.port
+        return plant_port(self.instance, self.port)
 
     @property
     def vehicle_id(self) -> int:
-        return self.instance + 1
+        return vehicle_id(self.instance)
 
 
 class _TelemetrySink:

@@ -52,7 +52,7 @@ import numpy as np
 from firmware_bridge.control import ControllerSpecError
 from firmware_bridge.flight import FlightSoftware
 from firmware_bridge.loopback import LoopbackRun, fly_loopback
-from quav_sitl import __version__, record, schema
+from quav_sitl import __version__, options, record, schema
 from quav_sitl.config import ConfigError, InvalidValue
 from quav_sitl.options import build_config
 from quav_sitl.params import (
@@ -413,7 +413,7 @@ def main(config: DatasetConfig) -> int:
 
     setup_logging(config.log_level, name=log.name)
     out = Path(config.out)
-    vehicle_id = config.instance + 1
+    vehicle_id = options.vehicle_id(config.instance)
     try:
         variants = plan(config)
         # Build the firmware once before any file exists: a bad controller or estimator fails here.

@@ -21,6 +21,21 @@ T = TypeVar("T")
 
 LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
 
+# Vehicle numbering (DESIGN.md §2): instance i is vehicle (MAVLink sysid) i + 1; its plant listens on
+# TCP 4560 + i; ground stations get UDP 14550 (all vehicles) and 14540 + i.
+PLANT_BASE_PORT = 4560
+GCS_PORT = 14550
+GCS_INSTANCE_BASE_PORT = 14540
+
+
+def vehicle_id(instance: int) -> int:
+    return instance + 1
+
+
+def plant_port(instance: int, port: int | None = None) -> int:
+    """The plant's TCP port for ``instance``, unless an explicit ``port`` is given."""
+    return PLANT_BASE_PORT + instance if port is None else port
+
 
 def _non_negative_int(text: str) -> int:
     try:

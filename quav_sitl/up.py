@@ -36,14 +36,17 @@ from dataclasses import dataclass, field
 from typing import IO
 
 from quav_sitl.config import InvalidValue
-from quav_sitl.options import build_config, speed_argument
+from quav_sitl.options import (
+    GCS_INSTANCE_BASE_PORT,
+    GCS_PORT,
+    build_config,
+    speed_argument,
+    vehicle_id,
+)
 from quav_sitl.zenoh_io import ZenohOptions
 
 __all__ = ["UpConfig", "add_arguments", "main", "run"]
 
-BASE_PORT = 4560
-GCS_PORT = 14550
-GCS_INSTANCE_BASE_PORT = 14540
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
 STOP_GRACE_S = 2.0
 _POLL_S = 0.05
@@ -281,7 +284,7 @@ def status_table(config: UpConfig, children: Sequence[Child]) -> str:
     lines += ["", f"  zenoh:          {zenoh}"]
     for i in config.instances:
         lines.append(
-            f"  vehicle {i + 1}:      ground station udp 127.0.0.1:{GCS_PORT} and udp 127.0.0.1:"
+            f"  vehicle {vehicle_id(i)}:      ground station udp 127.0.0.1:{GCS_PORT} and udp 127.0.0.1:"
             f"{GCS_INSTANCE_BASE_PORT + i} (not implemented yet: no ground-station link is served)"
         )
     lines.append(f"  alerts:         quav alerts --zenoh-connect {config.connect_endpoints[0]}")

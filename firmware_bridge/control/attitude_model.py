@@ -78,6 +78,11 @@ def euler_rates(phi: float, theta: float, rates_flu: Vec3) -> Vec3:
     return (p + sp * tt * q + cp * tt * r, cp * q - sp * r, (sp * q + cp * r) / ct)
 
 
+def clip_abs(x: float, limit: float) -> float:
+    """x limited to [−limit, limit]."""
+    return -limit if x < -limit else limit if x > limit else x
+
+
 def wrap_pi(angle: float) -> float:
     """The angle in [−π, π)."""
     return (angle + math.pi) % (2.0 * math.pi) - math.pi

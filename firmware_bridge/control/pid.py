@@ -21,6 +21,7 @@ from firmware_bridge.control.attitude_model import (
     Vec3,
     attitude_error,
     attitude_from_thrust,
+    clip_abs,
     cross,
     limit_tilt,
     rotation,
@@ -31,10 +32,6 @@ from firmware_bridge.control.protocol import ControlCommand, ReferencePoint, Veh
 from quav_sitl.params import ControllerGains, Mode, Vehicle
 
 ACC_FILTER_S = 0.02  # time constant of the measured-acceleration low-pass (D term)
-
-
-def _clip(x: float, limit: float) -> float:
-    return -limit if x < -limit else limit if x > limit else x
 
 
 class CascadedPid:
@@ -83,10 +80,10 @@ class CascadedPid:
         for i in range(3):
             # measured acceleration: a low-passed difference of the velocity (PX4's vel_dot)
             self.acc_filt[i] += a_lp * ((v[i] - prev_v[i]) / dt - self.acc_filt[i])
-            v_sp = _clip(gn.pos_p[i] * (pd[i] - p[i]) + vd[i], gn.vel_max_mps[i])
+            v_sp = clip_abs(gn.pos_p[i] * (pd[i] - p[i]) + vd[i], gn.vel_max_mps[i])
             ev = v_sp - v[i]
             if integrate:
-                self.vel_int[i] = _clip(self.vel_int[i] + gn.vel_i[i] * ev * dt, gn.vel_i_max_mps2)
+                self.vel_int[i] = clip_abs(self.vel_int[i] + gn.vel_i[i] * ev * dt, gn.vel_i_max_mps2)
             # D on the velocity error's rate: the trajectory's acceleration against the measured one
             acc.append(ad[i] + gn.vel_p[i] * ev + self.vel_int[i] + gn.vel_d[i] * (ad[i] - self.acc_filt[i]))
         m = gn.hover_mass_kg
@@ -108,10 +105,10 @@ class CascadedPid:
         self.prev_rate = w
         alpha = []
         for i in range(3):
-            w_sp = _clip(-gn.att_p[i] * e_r[i] + yaw_ff[i], gn.rate_max_rad_s[i])
+            w_sp = clip_abs(-gn.att_p[i] * e_r[i] + yaw_ff[i], gn.rate_max_rad_s[i])
             ew = w_sp - w[i]
             if integrate:
-                self.rate_int[i] = _clip(self.rate_int[i] + gn.rate_i[i] * ew * dt, gn.rate_i_max_rad_s2)
+                self.rate_int[i] = clip_abs(self.rate_int[i] + gn.rate_i[i] * ew * dt, gn.rate_i_max_rad_s2)
             alpha.append(gn.rate_p[i] * ew + self.rate_int[i] - gn.rate_d[i] * (w[i] - prev[i]) / dt)
         ix, iy, iz = self.inertia
         gyro = cross(w, (ix * w[0], iy * w[1], iz * w[2]))

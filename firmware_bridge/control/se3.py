@@ -21,6 +21,7 @@ import math
 from firmware_bridge.control.attitude_model import (
     attitude_error,
     attitude_from_thrust,
+    clip_abs,
     cross,
     limit_tilt,
     r_times,
@@ -30,10 +31,6 @@ from firmware_bridge.control.attitude_model import (
 )
 from firmware_bridge.control.protocol import ControlCommand, ReferencePoint, VehicleState, inputs_finite
 from quav_sitl.params import ControllerGains, Mode, Vehicle
-
-
-def _clip(x: float, limit: float) -> float:
-    return -limit if x < -limit else limit if x > limit else x
 
 
 class GeometricSe3:
@@ -79,7 +76,7 @@ class GeometricSe3:
         for i in range(3):
             ex, ev = p[i] - pd[i], v[i] - vd[i]
             if integrate:
-                self.pos_int[i] = _clip(self.pos_int[i] + gn.k_i[i] * ex * dt, gn.i_max_mps2)
+                self.pos_int[i] = clip_abs(self.pos_int[i] + gn.k_i[i] * ex * dt, gn.i_max_mps2)
             acc.append(-gn.k_x[i] * ex - gn.k_v[i] * ev - self.pos_int[i] + ad[i])
         m = gn.mass_kg
         fx, fy, fz, saturated = limit_tilt(
@@ -114,7 +111,7 @@ class GeometricSe3:
         for i in range(3):
             e_w = w[i] - w_d_body[i]
             if integrate:
-                self.att_int[i] = _clip(self.att_int[i] + gn.k_ri[i] * e_r[i] * dt, gn.ri_max_rad_s2)
+                self.att_int[i] = clip_abs(self.att_int[i] + gn.k_ri[i] * e_r[i] * dt, gn.ri_max_rad_s2)
             alpha.append(-gn.k_r[i] * e_r[i] - gn.k_w[i] * e_w - self.att_int[i])
         gyro = cross(w, (ix * w[0], iy * w[1], iz * w[2]))
         hat = cross(w, w_d_body)  # Ω̂·RᵀR_d·Ω_d

@@ -21,14 +21,13 @@ from typing import Any
 
 from quav_sitl import schema
 from quav_sitl.config import InvalidValue
-from quav_sitl.options import build_config, speed_argument
+from quav_sitl.options import build_config, plant_port, speed_argument, vehicle_id
 from quav_sitl.params import load_setup
 from quav_sitl.recording import CsvRecordingWriter
 from quav_sitl.sitl import codec
 from quav_sitl.sitl.core import SimulatorCore
 from quav_sitl.zenoh_io import ZenohOptions
 
-BASE_PORT = 4560
 _POLL_S = 0.05
 
 
@@ -62,11 +61,11 @@ class PlantConfig:
 
     @property
     def tcp_port(self) -> int:
-        return BASE_PORT + self.instance if self.port is None else self.port
+        return plant_port(self.instance, self.port)
 
     @property
     def vehicle_id(self) -> int:
-        return self.instance + 1
+        return vehicle_id(self.instance)
 
 
 class _TruthSink:
