@@ -5,6 +5,11 @@ start and at 1 Hz of wall time, and answers every HIL_SENSOR with exactly one HI
 (the per-tick logic is `FlightSoftware`). When the plant goes away it waits and reconnects; a reset bit
 re-initialises it. Telemetry goes to zenoh ``quav/{v}/telemetry`` (never blocking: DROP) and, with
 ``--record``, to a CSV file.
+
+The ground-station link (`firmware_bridge.gcs.station`) runs in the same loop, between ticks: every
+`_GCS_PERIOD_S` of wall time, and while the controller waits for the plant. Its endpoints are the
+``--gcs`` URLs (default ``udpout:127.0.0.1:14550`` and ``udpout:127.0.0.1:14540+i``); predictor alerts
+on ``quav/{v}/alerts`` reach it as STATUSTEXT.
 """
 
 from __future__ import annotations
@@ -20,7 +25,7 @@ from typing import Any
 
 from quav_sitl import schema
 from quav_sitl.config import InvalidValue
-from quav_sitl.options import build_config, plant_port, vehicle_id
+from quav_sitl.options import GCS_INSTANCE_BASE_PORT, GCS_PORT, build_config, plant_port, vehicle_id
 from quav_sitl.params import load_setup
 from quav_sitl.recording import CsvRecordingWriter
 from quav_sitl.sitl import codec
@@ -29,6 +34,7 @@ from quav_sitl.zenoh_io import ZenohOptions
 _POLL_S = 0.05
 _BACKOFF_INITIAL_S = 0.05
 _BACKOFF_MAX_S = 1.0
+_GCS_PERIOD_S = 0.005
 
 
 @dataclass(frozen=True)
@@ -42,6 +48,10 @@ class ControllerConfig:
     duration_s: float | None = None  # stop once sim time reaches this
     record: str | None = None  # CSV file of the telemetry
     publish_telemetry: bool = True
+    gcs: tuple[str, ...] = ()  # ground-station URLs; () = the defaults (udpout 14550 and 14540 + instance)
+    no_gcs: bool = False  # no ground-station link at all
+    signing_key: str | None = None  # a file with the 32-byte MAVLink 2 signing key
+    tlog: str | None = None  # write the ground-station traffic to this tlog file
     max_runtime_s: float | None = None  # wall-time bound (tests)
     log_level: str = "INFO"
     zenoh: ZenohOptions = field(default_factory=ZenohOptions)
@@ -52,6 +62,21 @@ class ControllerConfig:
             raise InvalidValue("state_source", f"must be 'estimate' or 'truth', got {self.state_source!r}")
         if self.instance < 0:
             raise InvalidValue("instance", f"must be >= 0, got {self.instance}")
+        from firmware_bridge.gcs.link import Url, UrlError
+
+        for url in self.gcs:
+            try:
+                Url.parse(url)
+            except UrlError as exc:
+                raise InvalidValue("gcs", str(exc)) from None
+
+    @property
+    def gcs_urls(self) -> tuple[str, ...]:
+        if self.no_gcs:
+            return ()
+        if self.gcs:
+            return self.gcs
+        return (f"udpout:127.0.0.1:{GCS_PORT}", f"udpout:127.0.0.1:{GCS_INSTANCE_BASE_PORT + self.instance}")
 
     @property
     def tcp_port(self) -> int:
@@ -98,8 +123,11 @@ class _TelemetrySink:
             self.writer.close()
 
 
-def _connect(host: str, port: int, stop: threading.Event, log: logging.Logger) -> socket.socket | None:
-    """Connect as PX4 does: retry until the plant listens (back-off up to 1 s), or ``stop``."""
+def _connect(
+    host: str, port: int, stop: threading.Event, log: logging.Logger, pump: Any = None
+) -> socket.socket | None:
+    """Connect as PX4 does: retry until the plant listens (back-off up to 1 s), or ``stop``.
+    While it waits, ``pump`` (the ground-station link) keeps being served."""
     delay = _BACKOFF_INITIAL_S
     logged = False
     while not stop.is_set():
@@ -109,13 +137,46 @@ def _connect(host: str, port: int, stop: threading.Event, log: logging.Logger) -
             if not logged:
                 log.info("waiting for the plant on tcp %s:%d", host, port)
                 logged = True
-            stop.wait(delay)
+            _wait(stop, delay, pump)
             delay = min(_BACKOFF_MAX_S, delay * 2)
             continue
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         sock.settimeout(_POLL_S)
         return sock
     return None
+
+
+def _wait(stop: threading.Event, seconds: float, pump: Any) -> None:
+    if pump is None:
+        stop.wait(seconds)
+        return
+    end = time.monotonic() + seconds
+    while not stop.is_set() and time.monotonic() < end:
+        pump.service()
+        stop.wait(min(0.02, max(0.0, end - time.monotonic())))
+
+
+def _ground_station(config: ControllerConfig, firmware: Any, session: Any, log: logging.Logger) -> Any:
+    urls = config.gcs_urls
+    if not urls:
+        return None
+    from firmware_bridge.gcs.link import read_signing_key
+    from firmware_bridge.gcs.station import GroundStation
+
+    key = read_signing_key(config.signing_key) if config.signing_key is not None else None
+    channel = None
+    if session is not None:
+        from quav_sitl import zenoh_io
+
+        channel = zenoh_io.declare_subscriber_channel(
+            session, zenoh_io.alerts_key(config.vehicle_id), capacity=256
+        )
+    station = GroundStation(firmware, urls, signing_key=key, tlog=config.tlog, alert_channel=channel)
+    log.info(
+        "ground station on %s%s%s", ", ".join(urls), "; signing on" if key is not None else "",
+        f"; tlog {config.tlog}" if config.tlog else "",
+    )  # fmt: skip
+    return station
 
 
 def fly(config: ControllerConfig, *, stop: threading.Event, session: Any = None) -> int:
@@ -132,6 +193,7 @@ def fly(config: ControllerConfig, *, stop: threading.Event, session: Any = None)
         telemetry=config.publish_telemetry or config.record is not None,
     )
     sink = _TelemetrySink(config, session)
+    station = _ground_station(config, firmware, session, log)
     started = time.monotonic()
     if config.max_runtime_s is not None:
         timer = threading.Timer(config.max_runtime_s, stop.set)
@@ -139,19 +201,22 @@ def fly(config: ControllerConfig, *, stop: threading.Event, session: Any = None)
         timer.start()
     try:
         while not stop.is_set():
-            sock = _connect(config.host, config.tcp_port, stop, log)
+            sock = _connect(config.host, config.tcp_port, stop, log, station)
             if sock is None:
                 break
             log.info("connected to the plant on tcp %s:%d", config.host, config.tcp_port)
             parser = codec.Parser.create()
             try:
-                _serve_connection(sock, firmware, parser, sink, config, stop, log)
+                _serve_connection(sock, firmware, parser, sink, config, stop, log, station)
             finally:
                 sock.close()
             for kind, count in parser.rejected.items():
                 log.warning("rejected %d %s frames from the plant", count, kind)
     finally:
         sink.close()
+        if station is not None:
+            station.close()
+            log.info("ground station: %s; links %s", dict(station.counters), dict(station.links.counters))
         log.info(
             "controller stopped after %.1f s wall; counters %s; telemetry dropped %d",
             time.monotonic() - started, dict(firmware.counters), sink.dropped,
@@ -167,17 +232,22 @@ def _serve_connection(
     config: ControllerConfig,
     stop: threading.Event,
     log: logging.Logger,
+    station: Any = None,
 ) -> None:
     try:
         sock.sendall(firmware.on_connect())
     except OSError:
         return
     next_heartbeat = time.monotonic() + 1.0
+    next_gcs = 0.0
     while not stop.is_set():
         now = time.monotonic()
         if now >= next_heartbeat:
             sock.sendall(codec.encode_heartbeat(firmware.mav))
             next_heartbeat = now + 1.0
+        if station is not None and now >= next_gcs:
+            station.service(now)
+            next_gcs = now + _GCS_PERIOD_S
         try:
             data = sock.recv(65536)
         except TimeoutError:
@@ -247,6 +317,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--no-telemetry", dest="publish_telemetry", action="store_false", default=sup,
         help="do not publish telemetry on zenoh",
     )  # fmt: skip
+    parser.add_argument(
+        "--gcs", metavar="URL", action="append", default=sup,
+        help="a ground-station endpoint, e.g. udpout:HOST:PORT, udpin:HOST:PORT, tcp:HOST:PORT, "
+        "tcpin:HOST:PORT (repeatable; default udpout:127.0.0.1:14550 and udpout:127.0.0.1:14540+instance)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--no-gcs", dest="no_gcs", action="store_true", default=sup, help="no ground-station link"
+    )
+    parser.add_argument(
+        "--signing-key", metavar="FILE", default=sup,
+        help="MAVLink 2 signing: a file with the 32-byte key (raw or 64 hex digits); "
+        "unsigned commands are refused",
+    )  # fmt: skip
+    parser.add_argument(
+        "--tlog", metavar="FILE.tlog", default=sup, help="write the ground-station traffic to a tlog file"
+    )
 
 
 def run(args: argparse.Namespace) -> int:

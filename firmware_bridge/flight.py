@@ -18,35 +18,25 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from dataclasses import dataclass
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from firmware_bridge.commander import MODE_LOITER, MODE_MISSION, Commander, Hold
 from firmware_bridge.control import make_controller
 from firmware_bridge.control.allocation import Allocator
 from firmware_bridge.control.protocol import ControlCommand, ReferencePoint, VehicleState
 from firmware_bridge.estimation import gps_input_from_message, imu_input_from_message, make_estimator
+from firmware_bridge.settings import FlightSettings
 from firmware_bridge.trajectories import from_params
 from quav_sitl import frames, schema
 from quav_sitl.params import Setup
 from quav_sitl.sitl import codec
 
-MODE_MISSION = "AUTO.MISSION"
-MODE_LOITER = "AUTO.LOITER"
+__all__ = ["MODE_LOITER", "MODE_MISSION", "FlightSoftware", "Hold"]
+
 AIRBORNE_HEIGHT_M = 0.3  # above this (or moving faster than AIRBORNE_SPEED_MPS) a joining controller holds
 AIRBORNE_SPEED_MPS = 0.5
-
-
-@dataclass(frozen=True)
-class Hold:
-    """A hold-position reference (AUTO.LOITER)."""
-
-    pos_enu_m: tuple[float, float, float]
-    yaw_rad: float
-
-    def sample(self, t_s: float) -> ReferencePoint:
-        return ReferencePoint(self.pos_enu_m, yaw_rad=self.yaw_rad)
 
 
 class FlightSoftware:
@@ -60,6 +50,7 @@ class FlightSoftware:
         state_source: str = "estimate",
         vehicle_id: int = 1,
         telemetry: bool = True,
+        settings: FlightSettings | None = None,
     ) -> None:
         if state_source not in ("estimate", "truth"):
             raise ValueError(f"state_source must be 'estimate' or 'truth', got {state_source!r}")
@@ -80,9 +71,15 @@ class FlightSoftware:
         self.estimator = make_estimator(state_source, home=frames.ZURICH)
         self.counters: Counter[str] = Counter()
         self.run_id = 0
-        self.armed = False
-        self.mode = MODE_LOITER
-        self.reference: Any = Hold((0.0, 0.0, 0.0), 0.0)
+        self.settings = settings if settings is not None else FlightSettings()
+        vehicle = setup.vehicle
+        self.commander = Commander(
+            self.settings,
+            motor=vehicle.motor if sc.mode == "realistic" else None,
+            hover_thrust_n=vehicle.mass_kg * vehicle.gravity_mps2,
+        )
+        self._idle = False
+        self.sensor_us = {"accel": -1, "gyro": -1, "mag": -1, "baro": -1, "gps": -1}  # last update, sim µs
         self.started = False  # seen the first HIL_SENSOR of this connection's run
         self.tick = 0
         self.last_command: ControlCommand | None = None
@@ -97,6 +94,20 @@ class FlightSoftware:
         self._truth_after_sensor = False
         self._deferred_sensor: Any = None
         self._last_sensor_us = -1
+
+    # ------------------------------------------------------------------ flight state (the commander's)
+
+    @property
+    def armed(self) -> bool:
+        return self.commander.armed
+
+    @property
+    def mode(self) -> str:
+        return self.commander.mode
+
+    @property
+    def reference(self) -> Any:
+        return self.commander.reference
 
     # ------------------------------------------------------------------ link
 
@@ -156,7 +167,17 @@ class FlightSoftware:
         imu = imu_input_from_message(msg)
         t_us = imu.time_usec
         self._last_sensor_us = t_us
-        reset = bool(msg.fields_updated & codec.FIELDS_RESET)
+        fields = msg.fields_updated
+        reset = bool(fields & codec.FIELDS_RESET)
+        seen = self.sensor_us
+        if fields & codec.FIELDS_ACCEL:
+            seen["accel"] = t_us
+        if fields & codec.FIELDS_GYRO:
+            seen["gyro"] = t_us
+        if fields & codec.FIELDS_MAG:
+            seen["mag"] = t_us
+        if fields & codec.FIELDS_BARO:
+            seen["baro"] = t_us
         t_s = t_us / 1e6
         if reset or (not self.started and not self._run_announced):
             self._start_run()  # a new run; also a simulator without our run protocol: its first tick
@@ -169,14 +190,28 @@ class FlightSoftware:
         if joining:
             self.started = True
             self._join_in_flight(est)
+        cmdr = self.commander
+        last = self.last_command
+        u1, m_hat = (0.0, math.nan) if last is None else (last.u1_n, last.mass_hat_kg)
+        cmdr.step(t_s, est.pos_enu_m, est.vel_enu_mps, est.euler_rad[2], u1_n=u1, mass_hat_kg=m_hat)
+        armed = cmdr.armed
         state = VehicleState(
             t_s, est.pos_enu_m, est.vel_enu_mps, est.euler_rad, est.euler_rate_rad_s, est.omega_body_rad_s,
-            armed=self.armed, on_ground=not self.armed,
+            armed=armed, on_ground=cmdr.landed or not armed,
         )  # fmt: skip
-        ref = self.reference.sample(t_s)
-        cmd = self.controller.update(state, ref)
+        ref = cmdr.reference.sample(t_s)
+        cmdr.last_reference = ref
+        if cmdr.idle:  # armed on the ground, nothing to climb to: motors idle, the controller rests
+            if not self._idle:
+                self.controller.reset()
+                self._idle = True
+            cmd = ControlCommand(cmdr.idle_thrust_n(), (0.0, 0.0, 0.0))
+        else:
+            self._idle = False
+            cmd = self.controller.update(state, ref)
         allocation = self.allocator.allocate(cmd.u1_n, cmd.torque_flu_nm)
-        controls = allocation.controls if self.armed else (0.0,) * self.n_motors
+        controls = allocation.controls if armed else (0.0,) * self.n_motors
+        cmdr.after_tick(controls, self.dt_s)
         self.last_command, self.last_controls, self.last_state = cmd, controls, state
         self.last_reference, self.last_allocation = ref, allocation
         if self.telemetry_every and self.tick % self.telemetry_every == 0:
@@ -206,6 +241,8 @@ class FlightSoftware:
         msg_id = msg.get_msgId()
         if msg_id == codec.MSG_HIL_GPS:
             self.estimator.update_gps(gps_input_from_message(msg))
+            if msg.fix_type >= 3:
+                self.sensor_us["gps"] = msg.time_usec
             return
         if self.state_source != "truth":
             return
@@ -224,13 +261,11 @@ class FlightSoftware:
         self.tick = 0
         self.started = True
         self.counters["runs"] += 1
-        if sc.autostart:
-            self.armed, self.mode = True, MODE_MISSION
-            self.reference = from_params(sc.reference)
-        else:
-            self.armed, self.mode = False, MODE_LOITER
-            p = sc.initial.pos_enu_m
-            self.reference = Hold((p[0], p[1], p[2]), sc.initial.euler_rad[2])
+        p = sc.initial.pos_enu_m
+        self.commander.start_run(
+            autostart=sc.autostart, trajectory=from_params(sc.reference), initial_enu_m=(p[0], p[1], p[2]),
+            yaw_rad=sc.initial.euler_rad[2],
+        )  # fmt: skip
 
     def _join_in_flight(self, est: Any) -> None:
         """DESIGN.md §5: a controller started mid-run holds where the vehicle is if it is airborne."""
@@ -240,12 +275,7 @@ class FlightSoftware:
         airborne = est.pos_enu_m[2] > AIRBORNE_HEIGHT_M or math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2) > (
             AIRBORNE_SPEED_MPS
         )
-        if airborne:
-            self.armed, self.mode = True, MODE_LOITER
-            self.reference = Hold(est.pos_enu_m, est.euler_rad[2])
-        else:
-            self.armed, self.mode = False, MODE_LOITER
-            self.reference = Hold(est.pos_enu_m, est.euler_rad[2])
+        self.commander.join(est.pos_enu_m, est.euler_rad[2], airborne=airborne)
 
     def _telemetry(
         self,

@@ -50,6 +50,15 @@ class CascadedPid:
         self.invalid_inputs = 0
         self.reset()
 
+    def set_gains(self, gains: ControllerGains) -> None:
+        """Swap in ``gains.pid`` from the next tick on without resetting: the integrators (clipped into
+        the new anti-windup bounds, a no-op when those did not change) and the D terms' memory stay."""
+        self.gains = gains.pid
+        self.inertia = self.gains.nominal_inertia_kg_m2
+        for i in range(3):
+            self.vel_int[i] = clip_abs(self.vel_int[i], self.gains.vel_i_max_mps2)
+            self.rate_int[i] = clip_abs(self.rate_int[i], self.gains.rate_i_max_rad_s2)
+
     def reset(self) -> None:
         self.last_command = ControlCommand(0.0, (0.0, 0.0, 0.0))
         self.vel_int = [0.0, 0.0, 0.0]

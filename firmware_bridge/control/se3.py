@@ -47,6 +47,15 @@ class GeometricSe3:
         self.invalid_inputs = 0
         self.reset()
 
+    def set_gains(self, gains: ControllerGains) -> None:
+        """Swap in ``gains.se3`` from the next tick on without resetting: the integrators stay (clipped
+        into the new bounds, a no-op when those did not change)."""
+        self.gains = gains.se3
+        self.inertia = self.gains.nominal_inertia_kg_m2
+        for i in range(3):
+            self.pos_int[i] = clip_abs(self.pos_int[i], self.gains.i_max_mps2)
+            self.att_int[i] = clip_abs(self.att_int[i], self.gains.ri_max_rad_s2)
+
     def reset(self) -> None:
         self.last_command = ControlCommand(0.0, (0.0, 0.0, 0.0))
         self.pos_int = [0.0, 0.0, 0.0]

@@ -57,13 +57,27 @@ class PositionLoop:
     """The outer loop (eqs. 20–26, 34–35, 44–46). State: m̂ and d̂_F."""
 
     def __init__(self, gains: SmcGains, *, gravity_mps2: float, dt_s: float, thrust_max_n: float) -> None:
-        self.gains = gains
         self.g = gravity_mps2
         self.dt_s = dt_s
         self.thrust_max_n = thrust_max_n
-        self.tan_tilt_max = math.tan(gains.tilt_max_rad)
-        self.u_z_min_n = 0.05 * gains.mass_min_kg * gravity_mps2  # "U_z kept positive"
+        self._derive(gains)
         self.reset()
+
+    def _derive(self, gains: SmcGains) -> None:
+        """Everything the loop takes from its gains (the constructor and `set_gains` share it)."""
+        self.gains = gains
+        self.tan_tilt_max = math.tan(gains.tilt_max_rad)
+        self.u_z_min_n = 0.05 * gains.mass_min_kg * self.g  # "U_z kept positive"
+
+    def set_gains(self, gains: SmcGains) -> None:
+        """New gains from the next tick on, keeping m̂ and d̂_F. They are clipped into the new bounds
+        [m_min, m_max] and ±d_hat_max_n (the invariant of the projection), a no-op when those did not
+        change."""
+        self._derive(gains)
+        self.m_hat = _clip(self.m_hat, gains.mass_min_kg, gains.mass_max_kg)
+        dh = self.d_hat
+        for i, bound in enumerate(gains.d_hat_max_n):
+            dh[i] = _clip(dh[i], -bound, bound)
 
     def reset(self) -> None:
         self.m_hat = self.gains.mass_hat_initial_kg
@@ -136,12 +150,18 @@ class AttitudeLoop:
     """The inner loop (eqs. 50–53) with the differentiators of eq. 59 on φ_d and θ_d."""
 
     def __init__(self, gains: SmcGains, *, dt_s: float) -> None:
-        self.gains = gains
         self.dt_s = dt_s
-        self.inertia = gains.nominal_inertia_kg_m2
-        self.scale_by_inertia = gains.attitude_gain_scaling == "inertia"
         self.diff_phi = FiniteTimeDifferentiator(eps_s=gains.differentiator_eps_s)
         self.diff_theta = FiniteTimeDifferentiator(eps_s=gains.differentiator_eps_s)
+        self.set_gains(gains)
+
+    def set_gains(self, gains: SmcGains) -> None:
+        """New gains from the next tick on; the differentiators keep their state (only ε changes)."""
+        self.gains = gains
+        self.inertia = gains.nominal_inertia_kg_m2
+        self.scale_by_inertia = gains.attitude_gain_scaling == "inertia"
+        self.diff_phi.eps_s = gains.differentiator_eps_s  # validated > 0 by SmcGains
+        self.diff_theta.eps_s = gains.differentiator_eps_s
 
     def reset(self) -> None:
         self.diff_phi.reset()
@@ -198,6 +218,13 @@ class SlidingModeController:
         self.attitude = AttitudeLoop(self.gains, dt_s=self.dt_s)
         self.invalid_inputs = 0
         self.last_command = ControlCommand(0.0, (0.0, 0.0, 0.0))
+
+    def set_gains(self, gains: ControllerGains) -> None:
+        """Swap in ``gains.smc`` from the next tick on without resetting: m̂, d̂_F (clipped into the new
+        bounds) and the differentiators' state are kept (the ground station's PARAM_SET)."""
+        self.gains = gains.smc
+        self.position.set_gains(gains.smc)
+        self.attitude.set_gains(gains.smc)
 
     def reset(self) -> None:
         self.position.reset()

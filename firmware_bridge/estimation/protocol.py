@@ -22,7 +22,6 @@ Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
 
 
-
 class ImuInput(NamedTuple):
     """One HIL_SENSOR (#107): FRD body axes, m/s² specific force, rad/s, gauss, hPa, m AMSL, °C."""
 
