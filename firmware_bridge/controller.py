@@ -25,7 +25,14 @@ from typing import Any
 
 from quav_sitl import schema
 from quav_sitl.config import InvalidValue
-from quav_sitl.options import GCS_INSTANCE_BASE_PORT, GCS_PORT, build_config, plant_port, vehicle_id
+from quav_sitl.options import (
+    GCS_INSTANCE_BASE_PORT,
+    GCS_PORT,
+    build_config,
+    home_for_instance,
+    plant_port,
+    vehicle_id,
+)
 from quav_sitl.params import load_setup
 from quav_sitl.recording import CsvRecordingWriter
 from quav_sitl.sitl import codec
@@ -191,6 +198,7 @@ def fly(config: ControllerConfig, *, stop: threading.Event, session: Any = None)
         state_source=config.state_source,
         vehicle_id=config.vehicle_id,
         telemetry=config.publish_telemetry or config.record is not None,
+        home=home_for_instance(config.instance),
     )
     sink = _TelemetrySink(config, session)
     station = _ground_station(config, firmware, session, log)

@@ -51,6 +51,7 @@ class FlightSoftware:
         vehicle_id: int = 1,
         telemetry: bool = True,
         settings: FlightSettings | None = None,
+        home: frames.GeoPoint = frames.ZURICH,
     ) -> None:
         if state_source not in ("estimate", "truth"):
             raise ValueError(f"state_source must be 'estimate' or 'truth', got {state_source!r}")
@@ -68,7 +69,8 @@ class FlightSoftware:
         self.allocator = Allocator(setup.vehicle)
         self.n_motors = len(setup.vehicle.rotors)
         self.mav = codec.endpoint("controller", system_id=vehicle_id)
-        self.estimator = make_estimator(state_source, home=frames.ZURICH)
+        self.home = home  # the geodetic origin of the local ENU frame (DESIGN.md §2: spawn point)
+        self.estimator = make_estimator(state_source, home=home)
         self.counters: Counter[str] = Counter()
         self.run_id = 0
         self.settings = settings if settings is not None else FlightSettings()
@@ -79,6 +81,7 @@ class FlightSoftware:
             hover_thrust_n=vehicle.mass_kg * vehicle.gravity_mps2,
         )
         self._idle = False
+        self._join_pending = False  # joined a run in flight; deciding once the estimator is initialised
         self.sensor_us = {"accel": -1, "gyro": -1, "mag": -1, "baro": -1, "gps": -1}  # last update, sim µs
         self.started = False  # seen the first HIL_SENSOR of this connection's run
         self.tick = 0
@@ -189,6 +192,11 @@ class FlightSoftware:
         est = self.estimator.estimate()
         if joining:
             self.started = True
+            self._join_pending = True
+        if self._join_pending:
+            if not self.estimator.initialised:
+                return self._await_estimator(imu)
+            self._join_pending = False
             self._join_in_flight(est)
         cmdr = self.commander
         last = self.last_command
@@ -218,6 +226,17 @@ class FlightSoftware:
             self.telemetry.append(self._telemetry(t_us, state, ref, cmd, controls))
         self.tick += 1
         return codec.encode_actuators(self.mav, t_us, controls, armed=self.armed)
+
+    def _await_estimator(self, imu: Any) -> bytes:
+        """Joining a run in flight, before the estimator has its first GPS fix (at most one GPS period):
+        if the barometer says airborne, hold the nominal hover thrust level; on the ground, motors off."""
+        airborne = imu.pressure_alt - self.home.alt_m > AIRBORNE_HEIGHT_M
+        controls = (0.0,) * self.n_motors
+        if airborne:
+            controls = self.allocator.allocate(self.commander.hover_thrust_n, (0.0, 0.0, 0.0)).controls
+        self.counters["ticks_awaiting_estimator"] += 1
+        self.tick += 1
+        return codec.encode_actuators(self.mav, imu.time_usec, controls, armed=airborne)
 
     def _truth_order(self, msg: Any) -> bytes:
         """Our plant sends a tick's truth before its HIL_SENSOR. A simulator that sends it after (as
@@ -249,7 +268,7 @@ class FlightSoftware:
         if msg_id == codec.MSG_ODOMETRY:
             truth = codec.decode_odometry(msg)
         elif not self._have_odometry:  # HIL_STATE_QUATERNION: only while no ODOMETRY comes
-            truth = codec.decode_state_quaternion(msg, frames.ZURICH)
+            truth = codec.decode_state_quaternion(msg, self.home)
         else:
             return
         self.estimator.update_truth(truth.pos_enu_m, truth.vel_enu_mps, truth.q_wxyz, truth.omega_body_rad_s)
@@ -261,6 +280,7 @@ class FlightSoftware:
         self.tick = 0
         self.started = True
         self.counters["runs"] += 1
+        self._join_pending = False
         p = sc.initial.pos_enu_m
         self.commander.start_run(
             autostart=sc.autostart, trajectory=from_params(sc.reference), initial_enu_m=(p[0], p[1], p[2]),

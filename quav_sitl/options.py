@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any, Literal, TypeVar
 
 from quav_sitl.config import from_mapping, merge, overrides_to_mapping, read_toml
+from quav_sitl.frames import ZURICH, GeoPoint, enu_to_geodetic
 
 T = TypeVar("T")
 
@@ -26,10 +27,21 @@ LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
 PLANT_BASE_PORT = 4560
 GCS_PORT = 14550
 GCS_INSTANCE_BASE_PORT = 14540
+# Spawn points: instance i's home (the origin of its local ENU frame, where it starts) lies
+# SPAWN_SPACING_M · i east of PX4's default SITL home, so that vehicles neither collide nor overlap on
+# a map; each flies its scenario in its own local frame, as PX4's multi-vehicle SITL does.
+SPAWN_SPACING_M = 5.0
 
 
 def vehicle_id(instance: int) -> int:
     return instance + 1
+
+
+def home_for_instance(instance: int) -> GeoPoint:
+    """The geodetic home of vehicle instance ``instance`` (ZURICH for instance 0)."""
+    if instance == 0:
+        return ZURICH
+    return enu_to_geodetic(ZURICH, (SPAWN_SPACING_M * instance, 0.0, 0.0))
 
 
 def plant_port(instance: int, port: int | None = None) -> int:

@@ -1,22 +1,24 @@
-"""`quav up`: the whole stack as child processes (DESIGN.md §9, issue 9 item 1, first slice).
+"""`quav up`: the whole stack as child processes (DESIGN.md §9, issue 9 item 1).
 
 It starts `quav router` (unless ``--no-router``), one predictor (unless ``--no-predictor``; before
 the vehicles, so that it sees each flight from its start), then per vehicle a plant (``--instance i``,
-TCP 4560+i) and a controller, each as
+TCP 4560+i, its spawn point `home_for_instance(i)`) and a controller (sysid i+1; ground stations on the
+shared ``--gcs`` URLs, default ``udpout:127.0.0.1:14550``, and on ``udpout:127.0.0.1:14540+i``), each as
 ``python -m quav_sitl.cli ...`` in its own process group with its output piped. Readiness is awaited with
 deadlines, never fixed sleeps: the router's TCP port accepts connections, each plant logs "plant
-listening on tcp", each controller logs "connected to the plant", the predictor logs "serving". Every
+listening on tcp", each controller logs "connected to the plant" and its liveliness token
+``quav/{v}/alive/controller`` is seen on zenoh, the predictor logs "serving". Every
 child's log lines are forwarded to our stderr with a prefix (``[plant-1] ``). Then a status table with
 the pids and the URLs a user needs is printed to stdout.
 
 The stack stops (SIGINT to every child, up to 2 s in total, then SIGKILL, everything reaped) on
-SIGINT/SIGTERM or when every plant has flown its run (exit 0), or when a child dies unexpectedly (a
-non-zero exit, or the router/predictor exiting at all: logged as ``quav up: NAME exited with code N``,
-exit 1).
-
-Left for later slices: distinct spawn offsets (every vehicle flies the scenario as shipped), the
-ground-station link (``--gcs``; the URLs are printed but nothing serves them yet), ``--model``,
-restarting a part that died, and heartbeat / liveliness-token readiness.
+SIGINT/SIGTERM or when every plant has flown its run (exit 0). A child that dies unexpectedly (a
+non-zero exit, or the router/predictor exiting at all) is always reported (``quav up: NAME exited with
+code N``); with ``--restart stop`` (the default) the stack then stops with exit 1, with ``--restart
+always`` the child is started again (up to `MAX_RESTARTS` times, with a back-off): a restarted
+controller joins the run in flight and holds position (DESIGN.md §5), a restarted predictor resumes
+its forecasts. Children are asked to die with `quav up` (Linux: PR_SET_PDEATHSIG), so even a SIGKILL of
+`quav up` leaves no orphans behind.
 """
 
 from __future__ import annotations
@@ -40,6 +42,7 @@ from quav_sitl.options import (
     GCS_INSTANCE_BASE_PORT,
     GCS_PORT,
     build_config,
+    home_for_instance,
     speed_argument,
     vehicle_id,
 )
@@ -49,6 +52,8 @@ __all__ = ["UpConfig", "add_arguments", "main", "run"]
 
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
 STOP_GRACE_S = 2.0
+MAX_RESTARTS = 5
+RESTART_POLICIES = ("stop", "always")
 _POLL_S = 0.05
 _ENDPOINT_RE = re.compile(r"^tcp/(?P<host>\[[^\]]+\]|[^:/]+):(?P<port>\d+)$")
 
@@ -66,6 +71,10 @@ class UpConfig:
     predictor: bool = True
     ready_timeout_s: float = 60.0  # wall seconds for the whole stack to become ready
     duration_s: float | None = None  # sim seconds, passed to plants and controllers
+    gcs: tuple[str, ...] = ()  # ground-station URLs every vehicle shares; () = udpout:127.0.0.1:14550
+    no_gcs: bool = False  # no ground-station link at all
+    model: str | None = None  # the predictor's model directory (None: the packaged default)
+    restart: str = "stop"  # a child that dies: "stop" the stack (exit 1) or restart it ("always")
     log_level: str = "INFO"
     zenoh: ZenohOptions = field(default_factory=ZenohOptions)
 
@@ -80,6 +89,17 @@ class UpConfig:
             raise InvalidValue("speed", f"must be 'max' or a number > 0, got {self.speed!r}")
         if self.state_source not in ("estimate", "truth"):
             raise InvalidValue("state_source", f"must be 'estimate' or 'truth', got {self.state_source!r}")
+        if self.restart not in RESTART_POLICIES:
+            raise InvalidValue(
+                "restart", f"must be one of {', '.join(RESTART_POLICIES)}, got {self.restart!r}"
+            )
+        from firmware_bridge.gcs.link import Url, UrlError
+
+        for url in self.gcs:
+            try:
+                Url.parse(url)
+            except UrlError as exc:
+                raise InvalidValue("gcs", str(exc)) from None
         if not self.ready_timeout_s > 0:
             raise InvalidValue("ready_timeout_s", f"must be > 0, got {self.ready_timeout_s}")
         if self.router:
@@ -90,6 +110,13 @@ class UpConfig:
     @property
     def instances(self) -> tuple[int, ...]:
         return tuple(range(self.instance, self.instance + self.vehicles))
+
+    def gcs_urls(self, instance: int) -> tuple[str, ...]:
+        """Vehicle ``instance``'s ground-station URLs: the shared ones, then its own 14540 + i."""
+        if self.no_gcs:
+            return ()
+        shared = self.gcs or (f"udpout:127.0.0.1:{GCS_PORT}",)
+        return (*shared, f"udpout:127.0.0.1:{GCS_INSTANCE_BASE_PORT + instance}")
 
     @property
     def router_endpoints(self) -> tuple[str, ...]:
@@ -111,6 +138,8 @@ class Child:
     argv: list[str]
     ready_line: str | None = None  # a substring of a log line that means ready
     ready_port: tuple[str, int] | None = None  # or a TCP port that accepts connections
+    ready_token: str | None = None  # and a zenoh liveliness token that must be alive
+    restarts: int = 0
     process: subprocess.Popen[bytes] | None = None
     ready: threading.Event = field(default_factory=threading.Event)
     reader: threading.Thread | None = None
@@ -180,22 +209,49 @@ def plan(config: UpConfig) -> list[Child]:
                 "--speed", str(config.speed), *duration, *zenoh_args, *common]  # fmt: skip
         children.append(Child(f"plant-{i + 1}", "plant", argv, ready_line="plant listening on tcp"))
     for i in config.instances:
+        gcs = [a for url in config.gcs_urls(i) for a in ("--gcs", url)] or ["--no-gcs"]
         argv = [*base, "controller", "--instance", str(i), "--scenario", config.scenario,
-                "--state-source", config.state_source, *duration, *zenoh_args, *common]  # fmt: skip
-        children.append(Child(f"controller-{i + 1}", "controller", argv, ready_line="connected to the plant"))
+                "--state-source", config.state_source, *gcs, *duration, *zenoh_args, *common]  # fmt: skip
+        children.append(Child(
+            f"controller-{i + 1}", "controller", argv, ready_line="connected to the plant",
+            ready_token=f"quav/{vehicle_id(i)}/alive/controller",
+        ))  # fmt: skip
     if config.predictor:
-        argv = [*base, "predictor", *zenoh_args, *common]
+        model = [] if config.model is None else ["--model", config.model]
+        argv = [*base, "predictor", *model, *zenoh_args, *common]
         children.append(Child("predictor", "predictor", argv, ready_line="serving"))
     return children
 
 
+def _libc_prctl() -> Callable[..., int] | None:
+    try:
+        import ctypes
+
+        return ctypes.CDLL(None, use_errno=True).prctl  # type: ignore[no-any-return]
+    except (OSError, AttributeError):
+        return None
+
+
+_PRCTL = _libc_prctl() if sys.platform.startswith("linux") else None
+_PR_SET_PDEATHSIG = 1
+
+
+def _die_with_parent() -> None:
+    """In the child before exec (Linux): SIGTERM when `quav up`'s main thread dies, however it dies.
+    Only an already-resolved libc call here: nothing that could take a lock another thread holds."""
+    if _PRCTL is not None:
+        _PRCTL(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+
+
 def _start(child: Child, *, out: IO[str]) -> None:
+    child.ready.clear()
     child.process = subprocess.Popen(
         child.argv,
         stdin=subprocess.DEVNULL,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         process_group=0,
+        preexec_fn=_die_with_parent if _PRCTL is not None else None,
     )
     assert child.process.stdout is not None
     child.reader = threading.Thread(
@@ -218,11 +274,19 @@ def _failed(children: Sequence[Child], *, finished_ok: Callable[[Child], bool]) 
     return None
 
 
-def _wait_ready(children: Sequence[Child], *, deadline: float, stop: threading.Event) -> str | None:
+def _wait_ready(
+    children: Sequence[Child], *, deadline: float, stop: threading.Event, tokens: Callable[[], set[str]]
+) -> str | None:
     """Wait until every child is ready; a message if one dies, the deadline passes, or ``stop``."""
     while True:
         pending = []
+        alive: set[str] | None = None
         for child in children:
+            if child.ready.is_set() and child.ready_token is not None:
+                alive = tokens() if alive is None else alive
+                if child.ready_token not in alive:
+                    pending.append(f"{child.name} (liveliness token {child.ready_token})")
+                    continue
             if child.ready.is_set():
                 continue
             if child.ready_port is not None and _port_accepts(child.ready_port):
@@ -283,9 +347,16 @@ def status_table(config: UpConfig, children: Sequence[Child]) -> str:
     zenoh = ", ".join(config.connect_endpoints)
     lines += ["", f"  zenoh:          {zenoh}"]
     for i in config.instances:
+        home = home_for_instance(i)
+        urls = ", ".join(config.gcs_urls(i)) or "none (--no-gcs)"
         lines.append(
-            f"  vehicle {vehicle_id(i)}:      ground station udp 127.0.0.1:{GCS_PORT} and udp 127.0.0.1:"
-            f"{GCS_INSTANCE_BASE_PORT + i} (not implemented yet: no ground-station link is served)"
+            f"  vehicle {vehicle_id(i)}:      MAVLink sysid {vehicle_id(i)} to {urls}; "
+            f"home {home.lat_deg:.6f}, {home.lon_deg:.6f}"
+        )
+    if not config.no_gcs:
+        lines.append(
+            f"  ground station: QGroundControl listens on udp {GCS_PORT} already; "
+            f"mavproxy.py --master=udpin:127.0.0.1:{GCS_PORT}"
         )
     lines.append(f"  alerts:         quav alerts --zenoh-connect {config.connect_endpoints[0]}")
     lines.append("  stop:           Ctrl-C")
@@ -314,8 +385,44 @@ def main(
             _log.info("stack stopped")
 
 
+class _Tokens:
+    """The liveliness tokens alive on the stack's zenoh network (a session opened on first use)."""
+
+    def __init__(self, config: UpConfig) -> None:
+        self.config = config
+        self.session = None
+
+    def __call__(self) -> set[str]:
+        from quav_sitl import zenoh_io
+
+        if self.session is None:
+            options = ZenohOptions(connect=self.config.connect_endpoints)
+            self.session = zenoh_io.open_session(options)
+        return set(zenoh_io.alive_keys(self.session, timeout_s=0.5))
+
+    def close(self) -> None:
+        if self.session is not None:
+            self.session.close()
+
+
 def _supervise(
     config: UpConfig, children: list[Child], *, stop: threading.Event, out: IO[str], log_out: IO[str]
+) -> int:
+    tokens = _Tokens(config)
+    try:
+        return _supervise_with(config, children, stop=stop, out=out, log_out=log_out, tokens=tokens)
+    finally:
+        tokens.close()
+
+
+def _supervise_with(
+    config: UpConfig,
+    children: list[Child],
+    *,
+    stop: threading.Event,
+    out: IO[str],
+    log_out: IO[str],
+    tokens: Callable[[], set[str]],
 ) -> int:
     deadline = time.monotonic() + config.ready_timeout_s
     # Start in groups and wait for each group. The predictor (slow to import torch) comes before the
@@ -325,7 +432,7 @@ def _supervise(
         group = [c for c in children if c.kind == kind]
         for child in group:
             _start(child, out=log_out)
-        problem = _wait_ready(group, deadline=deadline, stop=stop)
+        problem = _wait_ready(group, deadline=deadline, stop=stop, tokens=tokens)
         if problem is not None:
             _log.error("quav up: %s", problem)
             return 1
@@ -339,14 +446,28 @@ def _supervise(
 
     plants = [c for c in children if c.kind == "plant"]
     while not stop.wait(_POLL_S * 2):
-        dead = _failed(children, finished_ok=finished_ok)
-        if dead is not None:
-            assert dead.process is not None
-            _log.error("quav up: %s exited with code %s", dead.name, dead.process.returncode)
-            return 1
-        if all(p.process is not None and p.process.poll() is not None for p in plants):
+        if all(p.process is not None and p.process.poll() == 0 for p in plants):
             _log.info("every plant has flown its run; stopping the stack")
             return 0
+        dead = _failed(children, finished_ok=finished_ok)
+        if dead is None:
+            continue
+        assert dead.process is not None
+        _log.error("quav up: %s exited with code %s", dead.name, dead.process.returncode)
+        if config.restart == "stop" or dead.restarts >= MAX_RESTARTS:
+            if config.restart != "stop":
+                _log.error("quav up: %s died %d times; stopping the stack", dead.name, dead.restarts + 1)
+            return 1
+        if dead.reader is not None:
+            dead.reader.join(timeout=1.0)
+        dead.restarts += 1
+        stop.wait(min(5.0, 0.5 * 2 ** (dead.restarts - 1)))  # back-off
+        if stop.is_set():
+            return 0
+        _log.warning(
+            "quav up: restarting %s (restart %d of at most %d)", dead.name, dead.restarts, MAX_RESTARTS
+        )
+        _start(dead, out=log_out)
     return 0
 
 
@@ -371,6 +492,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--ready-timeout", dest="ready_timeout_s", type=float, metavar="S", default=sup,
         help="wall seconds for the whole stack to become ready (60)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--gcs", metavar="URL", action="append", default=sup,
+        help="a ground-station endpoint every vehicle shares (repeatable; default udpout:127.0.0.1:14550); "
+        "each vehicle also sends to udpout:127.0.0.1:14540+i",
+    )  # fmt: skip
+    parser.add_argument(
+        "--no-gcs", dest="no_gcs", action="store_true", default=sup, help="no ground-station link"
+    )
+    parser.add_argument(
+        "--model", metavar="DIR", default=sup, help="the predictor's model (the packaged default)"
+    )
+    parser.add_argument(
+        "--restart", choices=RESTART_POLICIES, default=sup,
+        help="a part that dies: stop the stack (stop, the default) or restart it (always, up to 5 times)",
     )  # fmt: skip
 
 

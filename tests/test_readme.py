@@ -43,3 +43,47 @@ def test_every_quav_command_in_the_readme_parses(line: str, capsys: pytest.Captu
     with pytest.raises(SystemExit) as info:
         cli.main([*argv, "--help"])
     assert info.value.code == 0, capsys.readouterr().err
+
+
+def _block_commands() -> list[str]:
+    """Every `.venv/bin/quav …` line of the README's shell blocks (comments dropped)."""
+    lines = []
+    for block in re.findall(r"```sh\n(.*?)```", README, re.S):
+        for line in block.splitlines():
+            line = line.split(" #", 1)[0].strip()
+            if line.startswith(".venv/bin/quav "):
+                lines.append(line.removeprefix(".venv/bin/"))
+    return lines
+
+
+@pytest.mark.parametrize("line", _block_commands())
+def test_every_quav_command_in_the_readme_shell_blocks_parses(
+    line: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    argv = shlex.split(line)[1:]
+    if not argv or argv[0].startswith("-"):
+        return
+    with pytest.raises(SystemExit) as info:
+        cli.main([*argv, "--help"])
+    assert info.value.code == 0, capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_the_quick_start_runs_as_written_for_a_bounded_time(tmp_path: Path) -> None:
+    """`quav up` from the README's quick start, as written, plus a sim-time bound and private ports."""
+    import socket
+    import subprocess
+    import sys
+
+    quick = next(line for line in _block_commands() if line.startswith("quav up "))
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        router = s.getsockname()[1]
+    extra = ["--duration", "3", "--instance", "60", "--zenoh-listen", f"tcp/127.0.0.1:{router}"]
+    proc = subprocess.run(
+        [sys.executable, "-m", "quav_sitl.cli", *shlex.split(quick)[1:], *extra],
+        capture_output=True, text=True, timeout=120, cwd=tmp_path,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "quav up: the stack is ready" in proc.stdout
+    assert "every plant has flown its run" in proc.stderr

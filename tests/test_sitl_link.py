@@ -102,11 +102,14 @@ def test_sitl_equals_the_in_process_run_bit_for_bit(order: str, state_source: st
 
 
 @pytest.mark.slow
-def test_controller_killed_mid_flight_then_a_new_one_resumes_and_holds(tmp_path: Path) -> None:
+@pytest.mark.parametrize("state_source", ["truth", "estimate"])
+def test_controller_killed_mid_flight_then_a_new_one_resumes_and_holds(
+    state_source: str, tmp_path: Path
+) -> None:
     port = _free_port()
     truth = tmp_path / "truth.csv"
     plant = _plant(port, "--duration", "8", "--record", str(truth))
-    first = _controller(port, "--state-source", "truth")
+    first = _controller(port, "--state-source", state_source)
     try:
         _wait_rows(truth, 100)  # 2 s of sim time flown
         first.send_signal(signal.SIGKILL)
@@ -115,7 +118,7 @@ def test_controller_killed_mid_flight_then_a_new_one_resumes_and_holds(tmp_path:
         time.sleep(0.5)
         assert len(read_csv_recording(truth)) <= flown + 1  # the plant waits: no sim time without answers
         held_at = read_csv_recording(truth)
-        second = _controller(port, "--state-source", "truth", "--duration", "8")
+        second = _controller(port, "--state-source", state_source, "--duration", "8")
         errs = _finish(plant, second)
     finally:
         for proc in (plant, first):
@@ -126,7 +129,8 @@ def test_controller_killed_mid_flight_then_a_new_one_resumes_and_holds(tmp_path:
     join = len(held_at) - 1
     p0 = np.array([held_at.data[f"pos_enu_m_{k}"][join] for k in range(3)])
     p_end = np.array([rec.data[f"pos_enu_m_{k}"][-1] for k in range(3)])
-    assert np.linalg.norm(p_end - p0) < 0.3  # AUTO.LOITER where it took over
+    # AUTO.LOITER where it took over (the estimator's own error adds a little: 0.08 m RMS)
+    assert np.linalg.norm(p_end - p0) < (0.3 if state_source == "truth" else 0.5)
     assert rec.data["pos_enu_m_2"][join:].min() > 1.0  # never fell
     assert "'joined_in_flight': 1" in errs[1]
 

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from quav_sitl import cli, up
+from quav_sitl import cli, frames, up
 from quav_sitl.options import build_config
 
 
@@ -89,22 +89,36 @@ def _lines(proc: subprocess.Popen[str], deadline: float) -> Iterator[str]:
 
 @pytest.mark.slow
 def test_up_two_vehicles_fly_and_stop_cleanly(tmp_path: Path) -> None:
+    from pymavlink.dialects.v20 import common as mavlink
+
     from quav_sitl import zenoh_io
     from quav_sitl.zenoh_io import ZenohOptions
 
-    for port in (4560, 4561):
+    first = 20  # instances 20 and 21: plants on TCP 4580/4581, ground stations on UDP 14560/14561
+    for port in (4560 + first, 4561 + first):
         if not _port_is_free(port):
             pytest.fail(
                 f"TCP port {port} (the plant of instance {port - 4560}) is in use; free it to run this test"
             )
+    gcs_socks = {}
+    for name, port in (("shared", 0), (first, 14540 + first), (first + 1, 14541 + first)):
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.bind(("127.0.0.1", port))
+        s.setblocking(False)
+        gcs_socks[name] = s
+    shared_url = f"udpout:127.0.0.1:{gcs_socks['shared'].getsockname()[1]}"
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    argv = ["--vehicles", "2", "--speed", "max", "--duration", "20", "--zenoh-listen", endpoint]
+    argv = ["--vehicles", "2", "--instance", str(first), "--speed", "max", "--duration", "20",
+            "--zenoh-listen", endpoint, "--gcs", shared_url]  # fmt: skip
     stderr_path = tmp_path / "up.stderr"
     pids: dict[str, int] = {}
     seen: set[int] = set()
     with stderr_path.open("w") as stderr:
         proc = subprocess.Popen(
-            [sys.executable, "-m", "quav_sitl.cli", "up", *argv], stdout=subprocess.PIPE, stderr=stderr, text=True
+            [sys.executable, "-m", "quav_sitl.cli", "up", *argv],
+            stdout=subprocess.PIPE,
+            stderr=stderr,
+            text=True,
         )
     try:
         # Subscribe as soon as the router accepts (the predictor starts before the vehicles), so that
@@ -116,7 +130,7 @@ def test_up_two_vehicles_fly_and_stop_cleanly(tmp_path: Path) -> None:
             assert proc.poll() is None, f"quav up exited early:\n{stderr_path.read_text()}"
             time.sleep(0.05)
         with zenoh_io.open_session(ZenohOptions(connect=(endpoint,))) as session:
-            sub = zenoh_io.declare_subscriber_channels(session, ["quav/1/telemetry", "quav/2/telemetry"])
+            sub = zenoh_io.declare_subscriber_channels(session, ["quav/21/telemetry", "quav/22/telemetry"])
             table = ""
             for line in _lines(proc, time.monotonic() + 45.0):
                 table += line
@@ -128,18 +142,53 @@ def test_up_two_vehicles_fly_and_stop_cleanly(tmp_path: Path) -> None:
             assert "alerts:" in table, (
                 f"no status table; stdout {table!r}; stderr:\n{stderr_path.read_text()}"
             )
-            assert set(pids) == {"router", "plant-1", "plant-2", "controller-1", "controller-2", "predictor"}
+            assert set(pids) == {
+                "router",
+                "plant-21",
+                "plant-22",
+                "controller-21",
+                "controller-22",
+                "predictor",
+            }
             assert f"quav alerts --zenoh-connect {endpoint}" in table
-            assert "udp 127.0.0.1:14550" in table and "14541" in table
+            assert f"MAVLink sysid 21 to {shared_url}, udpout:127.0.0.1:14560" in table
+            assert f"MAVLink sysid 22 to {shared_url}, udpout:127.0.0.1:14561" in table
+
+            # heartbeats: both sysids on the shared endpoint, each on its own 14540 + i
+            heartbeats: dict[object, set[int]] = {name: set() for name in gcs_socks}
+            positions: dict[int, tuple[float, float]] = {}
+            parsers = {name: mavlink.MAVLink(None) for name in gcs_socks}
+            want = {"shared": {21, 22}, first: {21}, first + 1: {22}}
+            deadline = time.monotonic() + 15.0
+            while (heartbeats != want or len(positions) < 2) and time.monotonic() < deadline:
+                for name, s in gcs_socks.items():
+                    try:
+                        data = s.recv(65535)
+                    except BlockingIOError:
+                        continue
+                    for m in parsers[name].parse_buffer(data) or []:
+                        if m.get_type() == "HEARTBEAT":
+                            heartbeats[name].add(m.get_srcSystem())
+                        elif m.get_type() == "GLOBAL_POSITION_INT":
+                            positions[m.get_srcSystem()] = (m.lat / 1e7, m.lon / 1e7)
+                time.sleep(0.01)
+            assert heartbeats == want, f"heartbeats {heartbeats}; stderr:\n{stderr_path.read_text()}"
+            # distinct spawn points: 5 m apart on the map
+            home = frames.ZURICH
+            east = {
+                v: frames.geodetic_to_enu(home, frames.GeoPoint(lat, lon, home.alt_m))[0]
+                for v, (lat, lon) in positions.items()
+            }
+            assert east[22] - east[21] == pytest.approx(5.0, abs=0.5)
 
             deadline = time.monotonic() + 15.0
-            while seen != {1, 2} and time.monotonic() < deadline:
+            while seen != {21, 22} and time.monotonic() < deadline:
                 sample = sub.recv(timeout_s=0.5)
                 if sample is not None:
                     vehicle = zenoh_io.vehicle_from_key(str(sample.key_expr))
                     if vehicle is not None:
                         seen.add(vehicle)
-            assert seen == {1, 2}, f"telemetry seen from {seen}; stderr:\n{stderr_path.read_text()}"
+            assert seen == {21, 22}, f"telemetry seen from {seen}; stderr:\n{stderr_path.read_text()}"
             assert proc.poll() is None, "the stack stopped before SIGINT"
 
             proc.send_signal(signal.SIGINT)
@@ -148,12 +197,14 @@ def test_up_two_vehicles_fly_and_stop_cleanly(tmp_path: Path) -> None:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+        for s in gcs_socks.values():
+            s.close()
     for name, pid in pids.items():
         with pytest.raises(ProcessLookupError):
             os.kill(pid, 0)
             pytest.fail(f"{name} (pid {pid}) is still alive")
     log = stderr_path.read_text()
-    assert "[plant-1] " in log and "[controller-2] " in log and "[router] " in log and "[predictor] " in log
+    assert "[plant-21] " in log and "[controller-22] " in log and "[router] " in log and "[predictor] " in log
 
 
 def test_stop_all_kills_what_ignores_sigint() -> None:
@@ -193,7 +244,10 @@ def test_up_reports_a_child_that_dies_and_stops_the_stack(tmp_path: Path) -> Non
     stderr_path = tmp_path / "up.stderr"
     with stderr_path.open("w") as stderr:
         proc = subprocess.Popen(
-            [sys.executable, "-m", "quav_sitl.cli", "up", *argv], stdout=subprocess.PIPE, stderr=stderr, text=True
+            [sys.executable, "-m", "quav_sitl.cli", "up", *argv],
+            stdout=subprocess.PIPE,
+            stderr=stderr,
+            text=True,
         )
     pids: dict[str, int] = {}
     try:
@@ -215,3 +269,118 @@ def test_up_reports_a_child_that_dies_and_stops_the_stack(tmp_path: Path) -> Non
         with pytest.raises(ProcessLookupError):
             os.kill(pid, 0)
             pytest.fail(f"{name} (pid {pid}) is still alive")
+
+
+def _gone(pid: int) -> bool:
+    """Not running: no such process, or a zombie waiting for its new parent to reap it."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (FileNotFoundError, ProcessLookupError):
+        return True
+    return state in ("Z", "X")
+
+
+def _start_up(argv: list[str], stderr_path: Path) -> tuple[subprocess.Popen[str], dict[str, int]]:
+    with stderr_path.open("w") as stderr:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "quav_sitl.cli", "up", *argv],
+            stdout=subprocess.PIPE,
+            stderr=stderr,
+            text=True,
+        )
+    pids: dict[str, int] = {}
+    for line in _lines(proc, time.monotonic() + 45.0):
+        match = re.match(r"^\s+((?:router|plant|controller|predictor)\S*)\s+(\d+)\s", line)
+        if match:
+            pids[match[1]] = int(match[2])
+        if line.startswith("  alerts:"):
+            break
+    return proc, pids
+
+
+@pytest.mark.slow
+def test_up_restarts_a_dead_controller_which_rejoins_the_flight_in_loiter(tmp_path: Path) -> None:
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from firmware_bridge.gcs import px4
+
+    instance = 30
+    if not _port_is_free(4560 + instance):
+        pytest.fail(f"TCP port {4560 + instance} is in use; free it to run this test")
+    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs.bind(("127.0.0.1", 0))
+    gcs.settimeout(0.2)
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    argv = ["--no-predictor", "--speed", "1", "--duration", "60", "--instance", str(instance), "--restart",
+            "always", "--zenoh-listen", endpoint, "--gcs", f"udpout:127.0.0.1:{gcs.getsockname()[1]}"]  # fmt: skip
+    stderr_path = tmp_path / "up.stderr"
+    proc, pids = _start_up(argv, stderr_path)
+    parser = mavlink.MAVLink(None)
+
+    def heartbeat(predicate: object, timeout_s: float) -> object:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            try:
+                data = gcs.recv(65535)
+            except TimeoutError:
+                continue
+            for m in parser.parse_buffer(data) or []:
+                if m.get_type() == "HEARTBEAT" and predicate(m):  # type: ignore[operator]
+                    return m
+        raise AssertionError(f"no such heartbeat in {timeout_s} s:\n{stderr_path.read_text()}")
+
+    try:
+        assert "controller-31" in pids, stderr_path.read_text()
+        heartbeat(lambda m: px4.mode_name(*px4.decode(m.custom_mode)) == "AUTO.MISSION", 15)
+        os.kill(pids["controller-31"], signal.SIGKILL)
+        # the new controller's first heartbeats come before it has joined (MAV_STATE_BOOT); then it holds
+        resumed = heartbeat(
+            lambda m: (
+                px4.mode_name(*px4.decode(m.custom_mode)) == "AUTO.LOITER"
+                and m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+            ),
+            30,
+        )
+        assert resumed.system_status == mavlink.MAV_STATE_ACTIVE  # type: ignore[attr-defined]
+        assert proc.poll() is None, stderr_path.read_text()
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=5.0) == 0, stderr_path.read_text()
+    finally:
+        gcs.close()
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    log = stderr_path.read_text()
+    assert f"quav up: controller-31 exited with code {-signal.SIGKILL}" in log
+    assert "quav up: restarting controller-31 (restart 1 of at most 5)" in log
+
+
+def test_sigkill_of_up_leaves_no_orphans(tmp_path: Path) -> None:
+    instance = 40
+    if not _port_is_free(4560 + instance):
+        pytest.fail(f"TCP port {4560 + instance} is in use; free it to run this test")
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    argv = [
+        "--no-predictor",
+        "--no-gcs",
+        "--speed",
+        "1",
+        "--instance",
+        str(instance),
+        "--zenoh-listen",
+        endpoint,
+    ]
+    proc, pids = _start_up(argv, tmp_path / "up.stderr")
+    try:
+        assert set(pids) == {"router", "plant-41", "controller-41"}, (tmp_path / "up.stderr").read_text()
+        proc.kill()
+        proc.wait()
+        deadline = time.monotonic() + 5.0
+        while not all(_gone(pid) for pid in pids.values()) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        alive = [name for name, pid in pids.items() if not _gone(pid)]
+        assert not alive, f"orphans left running: {alive}"
+    finally:
+        for pid in pids.values():
+            if not _gone(pid):
+                os.kill(pid, signal.SIGKILL)

@@ -122,14 +122,14 @@ class GroundStation:
         *,
         signing_key: bytes | None = None,
         tlog: str | None = None,
-        home: frames.GeoPoint = frames.ZURICH,
+        home: frames.GeoPoint | None = None,
         clock: Callable[[], float] = time.monotonic,
         alert_channel: Any = None,
     ) -> None:
         self.firmware = firmware
         self.commander: cmdr.Commander = firmware.commander
         self.system_id = firmware.vehicle_id
-        self.home = home
+        self.home = firmware.home if home is None else home
         self.clock = clock
         self.links = GcsLinks(urls, system_id=self.system_id, signing_key=signing_key, tlog=tlog)
         self.params = ParameterTable(

@@ -23,6 +23,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from quav_sitl.frames import ZURICH, GeoPoint
 from quav_sitl.params import Setup
 from quav_sitl.physics import Plant, RotorCommand, rotor_command_from_controls
 from quav_sitl.physics.plant import Truth
@@ -36,10 +37,12 @@ def new_run_id() -> int:
 class SimulatorCore:
     """One vehicle's simulator endpoint state: plant, run, pending tick, message intervals, counters."""
 
-    def __init__(self, setup: Setup, *, vehicle_id: int = 1, seed: int | None = None) -> None:
+    def __init__(
+        self, setup: Setup, *, vehicle_id: int = 1, seed: int | None = None, home: GeoPoint = ZURICH
+    ) -> None:
         self.setup = setup
         self.vehicle_id = vehicle_id
-        self.plant = Plant(setup, seed=seed)
+        self.plant = Plant(setup, seed=seed, home=home)
         self.mav = codec.endpoint("plant", system_id=vehicle_id)
         rates = setup.scenario.rates
         self.tick_us = 1_000_000 // rates.control_hz

@@ -21,7 +21,7 @@ from typing import Any
 
 from quav_sitl import schema
 from quav_sitl.config import InvalidValue
-from quav_sitl.options import build_config, plant_port, speed_argument, vehicle_id
+from quav_sitl.options import build_config, home_for_instance, plant_port, speed_argument, vehicle_id
 from quav_sitl.params import load_setup
 from quav_sitl.recording import CsvRecordingWriter
 from quav_sitl.sitl import codec
@@ -146,7 +146,8 @@ def serve(config: PlantConfig, *, stop: threading.Event, session: Any = None) ->
     if config.duration_s is not None:
         overrides["duration_s"] = config.duration_s
     setup = load_setup(config.scenario, overrides=overrides)
-    core = SimulatorCore(setup, vehicle_id=config.vehicle_id, seed=config.seed)
+    home = home_for_instance(config.instance)
+    core = SimulatorCore(setup, vehicle_id=config.vehicle_id, seed=config.seed, home=home)
     parser = codec.Parser.create()
     try:
         server = _listen(config.host, config.tcp_port)
