@@ -25,7 +25,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from firmware_bridge.gcs import px4
 from quav_sitl import frames, schema
 
-pytestmark = pytest.mark.timeout(180)
+pytestmark = [pytest.mark.timeout(180), pytest.mark.slow]
 HOME = frames.ZURICH
 
 
