@@ -34,6 +34,7 @@ log = logging.getLogger("quav.controller.gcs")
 
 PEER_TIMEOUT_S = 30.0
 MAX_DATAGRAM = 65535
+MAX_READS_PER_CALL = 200  # datagrams (or TCP reads) taken per endpoint per `receive`: a flood waits
 SIGNING_EPOCH_UNIX_S = 1420070400  # MAVLink signing timestamps: 10 µs units since 2015-01-01
 SIGNING_KEY_BYTES = 32
 
@@ -157,7 +158,7 @@ class Endpoint:
         kind = self.url.kind
         if kind in ("udpout", "udpin"):
             assert self.sock is not None
-            while True:
+            for _ in range(MAX_READS_PER_CALL):
                 try:
                     data, addr = self.sock.recvfrom(MAX_DATAGRAM)
                 except (BlockingIOError, InterruptedError):

@@ -104,6 +104,36 @@ GLOBAL_FRAMES_RELATIVE = (
 GLOBAL_FRAMES = (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT, *GLOBAL_FRAMES_RELATIVE)
 
 
+# What a ground station may send per link and wall second (a token bucket: rate, burst); beyond it the
+# messages are dropped and counted, so that a flood cannot stall the lockstep loop.
+RATE_LIMITS: dict[str, tuple[float, float]] = {"commands": (50.0, 50.0), "setpoints": (100.0, 50.0)}
+_RATE_LIMITED = {
+    mavlink.MAVLINK_MSG_ID_COMMAND_LONG: "commands",
+    mavlink.MAVLINK_MSG_ID_COMMAND_INT: "commands",
+    mavlink.MAVLINK_MSG_ID_PARAM_SET: "commands",
+    mavlink.MAVLINK_MSG_ID_MISSION_COUNT: "commands",
+    mavlink.MAVLINK_MSG_ID_MISSION_CLEAR_ALL: "commands",
+    mavlink.MAVLINK_MSG_ID_MISSION_SET_CURRENT: "commands",
+    mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED: "setpoints",
+    mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT: "setpoints",
+}
+
+
+class _Bucket:
+    __slots__ = ("burst", "level", "rate", "t")
+
+    def __init__(self, rate: float, burst: float, now: float) -> None:
+        self.rate, self.burst, self.level, self.t = rate, burst, burst, now
+
+    def take(self, now: float) -> bool:
+        self.level = min(self.burst, self.level + max(0.0, now - self.t) * self.rate)
+        self.t = now
+        if self.level >= 1.0:
+            self.level -= 1.0
+            return True
+        return False
+
+
 class _Stream:
     __slots__ = ("interval_s", "next_s")
 
@@ -146,6 +176,10 @@ class GroundStation:
         )
         self.counters: collections.Counter[str] = collections.Counter()
         now = clock()
+        self.buckets = [
+            {kind: _Bucket(rate, burst, now) for kind, (rate, burst) in RATE_LIMITS.items()}
+            for _ in self.links.urls
+        ]
         self.streams = [
             {msg_id: _Stream(1.0 / hz, now) for msg_id, hz in DEFAULT_RATES_HZ.items()}
             for _ in self.links.urls
@@ -171,11 +205,23 @@ class GroundStation:
         if fw.tick != self._last_tick:
             self._last_tick, self._plant_seen_s = fw.tick, now
         for received in self.links.receive(now):
+            kind = _RATE_LIMITED.get(received.msg.get_msgId())
+            if kind is not None and not self.buckets[received.link][kind].take(now):
+                self.counters[f"rate_limited_{kind}"] += 1
+                if f"rate_{kind}" not in self._warned:
+                    self._warned.add(f"rate_{kind}")
+                    log.warning(
+                        "ground station: %s beyond the rate limit dropped; further ones are only counted",
+                        kind,
+                    )
+                continue
             try:
                 self._handle(received, now)
             except Exception:  # a message that trips a handler must not stop the vehicle
                 self.counters["handler_errors"] += 1
-                log.exception("ground station: error handling %s", received.msg.get_type())
+                if "handler_error" not in self._warned:
+                    self._warned.add("handler_error")
+                    log.exception("ground station: error handling %s (logged once)", received.msg.get_type())
         replies, warnings = self.mission.poll(now_s=now)
         self._send_all(replies, now)
         self._texts(warnings, "warning", now)
@@ -272,7 +318,12 @@ class GroundStation:
         c = self.commander
         accepted = mavlink.MAV_RESULT_ACCEPTED
         if command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
-            force = int(p[1]) == FORCE_MAGIC
+            if p[0] not in (0.0, 1.0):
+                return (
+                    mavlink.MAV_RESULT_DENIED,
+                    f"Arm/disarm: param1 must be 1 (arm) or 0 (disarm), got {p[0]:g}",
+                )
+            force = _whole(p[1]) == FORCE_MAGIC
             if p[0] >= 0.5 and not self._plant_live(now):
                 return mavlink.MAV_RESULT_TEMPORARILY_REJECTED, "Arming denied: no sensor data from the plant"
             outcome = c.arm(force=force) if p[0] >= 0.5 else c.disarm(force=force)
@@ -289,12 +340,15 @@ class GroundStation:
         if command == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             return self._outcome(c.return_to_launch())
         if command == mavlink.MAV_CMD_MISSION_START:
-            first = int(p[0]) if math.isfinite(p[0]) and p[0] > 0 else None
+            first = _whole(p[0])
+            first = first if first is not None and first > 0 else None
             if not c.armed:
                 return self._outcome(c.set_mode(cmdr.MODE_MISSION))
             return self._outcome(c.start_mission(first))
         if command == mavlink.MAV_CMD_DO_SET_MODE:
-            main, sub = int(p[1]), int(p[2])
+            main, sub = _whole(p[1]), _whole(p[2])
+            if main is None or sub is None:
+                return mavlink.MAV_RESULT_DENIED, "Set mode: the main and sub mode must be whole numbers"
             name = px4.mode_name(main, sub)
             if name is None:
                 return (
@@ -305,7 +359,8 @@ class GroundStation:
                 return mavlink.MAV_RESULT_DENIED, "Offboard denied: stream setpoints first"
             return self._outcome(c.set_mode(name))
         if command == mavlink.MAV_CMD_DO_SET_MISSION_CURRENT:
-            seq = int(p[0]) if math.isfinite(p[0]) else -1
+            seq = _whole(p[0])
+            seq = -1 if seq is None else seq
             if not c.set_mission_current(seq):
                 return mavlink.MAV_RESULT_DENIED, f"Mission item {seq} does not exist"
             return accepted, ""
@@ -313,9 +368,9 @@ class GroundStation:
             msg_id = (
                 mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
                 if command != mavlink.MAV_CMD_REQUEST_MESSAGE
-                else int(p[0])
+                else _whole(p[0])
             )
-            message = self._build(msg_id, now)
+            message = None if msg_id is None else self._build(msg_id, now)
             if message is None:
                 return mavlink.MAV_RESULT_DENIED, ""
             replies.append(message)
@@ -323,12 +378,15 @@ class GroundStation:
         if command == mavlink.MAV_CMD_GET_HOME_POSITION:
             replies.append(self._build(mavlink.MAVLINK_MSG_ID_HOME_POSITION, now))
             return accepted, ""
-        if command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
-            return self._set_interval(int(p[0]), p[1], link, now)
-        if command == mavlink.MAV_CMD_GET_MESSAGE_INTERVAL:
-            stream = self.streams[link].get(int(p[0]))
+        if command in (mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAV_CMD_GET_MESSAGE_INTERVAL):
+            msg_id = _whole(p[0])
+            if msg_id is None or not 0 <= msg_id < 2**24 or not math.isfinite(p[1]):
+                return mavlink.MAV_RESULT_DENIED, ""
+            if command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+                return self._set_interval(msg_id, p[1], link, now)
+            stream = self.streams[link].get(msg_id)
             interval = -1 if stream is None else int(stream.interval_s * 1e6)
-            replies.append(mavlink.MAVLink_message_interval_message(int(p[0]), interval))
+            replies.append(mavlink.MAVLink_message_interval_message(msg_id, interval))
             return accepted, ""
         return mavlink.MAV_RESULT_UNSUPPORTED, ""
 
@@ -692,6 +750,13 @@ class GroundStation:
     def _send_all(self, messages: Iterable[Any], now: float, *, link: int | None = None) -> None:
         for message in messages:
             self.links.send(message, now, link=link)
+
+
+def _whole(x: float) -> int | None:
+    """A command parameter as a whole number, or None when it is not finite or not an int32."""
+    if not math.isfinite(x) or not -(2**31) <= x < 2**31:
+        return None
+    return int(x)
 
 
 def _charge_state(remaining: float) -> int:
