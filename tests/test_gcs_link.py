@@ -52,7 +52,12 @@ class Stack:
              "--gcs", self.gcs.url, *controller_args],
             stdout=subprocess.DEVNULL, stderr=self.controller_log.open("w"),
         )  # fmt: skip
-        self.heartbeat = self.gcs.wait("HEARTBEAT", lambda m: m.get_srcSystem() == 1, timeout_s=60)
+        # ready: the vehicle's HEARTBEAT once it flies on the plant's data (MAV_STATE_BOOT before that)
+        self.heartbeat = self.gcs.wait(
+            "HEARTBEAT",
+            lambda m: m.get_srcSystem() == 1 and m.system_status != mavlink.MAV_STATE_BOOT,
+            timeout_s=60,
+        )
 
     def stop(self) -> None:
         for proc in (self.controller, self.plant):
@@ -332,10 +337,27 @@ def test_with_signing_an_unsigned_arm_is_refused_and_a_signed_one_accepted(tmp_p
         )
         gcs.send(arm, mav=wrong)
         assert not [m for m in gcs.collect(1.0) if m.get_type() == "COMMAND_ACK"]
+        # heartbeats at 20 Hz (a signed request): at --speed max the vehicle, armed on the ground and
+        # idle, disarms after COM_DISARM_PRFLT (10 s of sim time, about a second of wall time)
+        fast = mavlink.MAVLink_command_long_message(
+            1,
+            1,
+            mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+            0,
+            mavlink.MAVLINK_MSG_ID_HEARTBEAT,
+            50_000,
+            0,
+            0,
+            0,
+            0,
+            0,
+        )
+        gcs.send(fast, mav=signer)
+        assert gcs.wait("COMMAND_ACK", timeout_s=5).result == mavlink.MAV_RESULT_ACCEPTED
         gcs.send(arm, mav=signer)
         ack = gcs.wait("COMMAND_ACK", timeout_s=5)
         assert ack.result == mavlink.MAV_RESULT_ACCEPTED
-        assert gcs.wait("HEARTBEAT", lambda m: m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        assert gcs.wait("HEARTBEAT", lambda m: m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED, timeout_s=5)
     finally:
         s.stop()
     log = s.log()
