@@ -34,7 +34,9 @@ log = logging.getLogger("quav.controller.gcs")
 
 PEER_TIMEOUT_S = 30.0
 MAX_DATAGRAM = 65535
-MAX_READS_PER_CALL = 200  # datagrams (or TCP reads) taken per endpoint per `receive`: a flood waits
+# datagrams (or TCP reads) taken per endpoint per `receive` (called every 5 ms): 4,000/s at most; the
+# rest of a flood waits in (and overflows) the kernel's buffer instead of costing the lockstep loop
+MAX_READS_PER_CALL = 20
 SIGNING_EPOCH_UNIX_S = 1420070400  # MAVLink signing timestamps: 10 µs units since 2015-01-01
 SIGNING_KEY_BYTES = 32
 
