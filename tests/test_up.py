@@ -384,3 +384,38 @@ def test_sigkill_of_up_leaves_no_orphans(tmp_path: Path) -> None:
         for pid in pids.values():
             if not _gone(pid):
                 os.kill(pid, signal.SIGKILL)
+
+
+@pytest.mark.slow
+def test_a_killed_router_is_restarted_and_telemetry_resumes(tmp_path: Path) -> None:
+    from quav_sitl import zenoh_io
+
+    instance = 45
+    if not _port_is_free(4560 + instance):
+        pytest.fail(f"TCP port {4560 + instance} is in use; free it to run this test")
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    argv = ["--no-predictor", "--no-gcs", "--speed", "1", "--instance", str(instance), "--restart", "always",
+            "--duration", "120", "--zenoh-listen", endpoint]  # fmt: skip
+    stderr_path = tmp_path / "up.stderr"
+    proc, pids = _start_up(argv, stderr_path)
+    try:
+        assert "router" in pids, stderr_path.read_text()
+        with zenoh_io.open_session(zenoh_io.ZenohOptions(connect=(endpoint,))) as session:
+            sub = zenoh_io.declare_subscriber_channel(session, zenoh_io.telemetry_key(instance + 1))
+            assert sub.recv(timeout_s=20) is not None, stderr_path.read_text()
+            os.kill(pids["router"], signal.SIGKILL)
+            sub.drain()
+            resumed = 0
+            deadline = time.monotonic() + 30
+            while resumed < 50 and time.monotonic() < deadline:
+                if sub.recv(timeout_s=0.5) is not None:
+                    resumed += 1
+            assert resumed >= 50, f"telemetry did not resume:\n{stderr_path.read_text()}"
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=5.0) == 0, stderr_path.read_text()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    log = stderr_path.read_text()
+    assert "quav up: router exited with code -9" in log and "quav up: restarting router" in log
