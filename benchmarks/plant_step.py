@@ -1,6 +1,6 @@
 """Plant speed: one RK4 step, one 250 Hz sensor tick, and the batched plant. Prints one JSON object.
 
-    .venv/bin/python benchmarks/plant_step.py [--quick]
+    .venv/bin/python benchmarks/plant_step.py [--quick] [--backend auto|compiled|reference] [--no-jit]
 
 - ``rk4_step_us_median``: one 1 kHz rotor-model physics step of one vehicle (`Plant.step_physics`);
 - ``sensor_tick_us_median``: one 250 Hz tick as the SITL plant runs it: `Plant.advance_tick` (four RK4
@@ -9,7 +9,11 @@
 - ``sensor_tick_us_median_uncontrolled``: the same two calls on a plant held by constant hover voltages,
   which the scenario's disturbances tumble to the ground within seconds (half its ticks are then
   grounded ones — a slower path), kept for comparison with earlier figures;
-- ``batched_vehicle_steps_per_s``: vehicle-steps per second of `BatchedPlant.step_physics`, N = 1, 64, 1024.
+- ``batched_vehicle_steps_per_s``: vehicle-steps per second of `BatchedPlant.step_physics`, N = 1, 64, 1024;
+- ``backend``: the `Plant` implementation measured (``--backend``, else ``$QUAV_PHYSICS``, else auto: the
+  numba kernels when numba imports); ``jit`` (compiled only, unless ``--no-jit``): in fresh processes with
+  an empty numba cache directory, the seconds to import the plant and to build the first `Plant` (which
+  compiles its kernels) — cold — and the same again with the cache that run left — warm.
 
 Measured on ``sitl-time-varying`` (every term active: rotors, eq. 62 force, scaled eq. 63 torque through
 W⁻ᵀ, realistic noise) and, for the tick, also on ``hover`` (no disturbance).
@@ -22,7 +26,9 @@ import json
 import os
 import platform
 import statistics
+import subprocess
 import sys
+import tempfile
 import time
 
 import numpy as np
@@ -72,16 +78,48 @@ def _in_flight_tick_us(setup, ticks: int) -> float:
     return statistics.median(per_tick) * 1e6
 
 
+_FIRST_PLANT = """
+import time
+t0 = time.perf_counter()
+from quav_sitl.params import load_setup
+from quav_sitl.physics import Plant
+t1 = time.perf_counter()
+plant = Plant(load_setup("sitl-time-varying"), backend="compiled")
+plant.advance_tick(plant.last_command)
+plant.sensors()
+plant.truth()
+print(t1 - t0, time.perf_counter() - t1)
+"""
+
+
+def _jit_costs() -> dict[str, float]:
+    """Import and first-Plant seconds with an empty numba cache, then with the cache it left."""
+    out: dict[str, float] = {}
+    with tempfile.TemporaryDirectory() as cache:
+        env = os.environ | {"NUMBA_CACHE_DIR": cache}  # consulted before the in-tree __pycache__
+        for kind in ("cold", "warm"):
+            run = subprocess.run(
+                [sys.executable, "-c", _FIRST_PLANT], env=env, capture_output=True, text=True, check=True
+            )
+            imp, first = (float(v) for v in run.stdout.split())
+            out[f"import_s_{kind}_cache"] = round(imp, 3)
+            out[f"first_plant_s_{kind}_cache"] = round(first, 3)
+    return out
+
+
 def _hover_cmd(setup):
     mass = setup.scenario.mass.mass_at(0.0)
     return rotor_command_for_wrench(setup.vehicle, mass * setup.vehicle.gravity_mps2, (0.002, -0.001, 0.001))
 
 
-def main(*, quick: bool = False) -> dict[str, object]:
+def main(*, quick: bool = False, backend: str | None = None, jit: bool = True) -> dict[str, object]:
+    if backend is not None:
+        os.environ["QUAV_PHYSICS"] = backend  # the plant inside the flight harness reads it
     n = 500 if quick else 5000
     out: dict[str, object] = {}
     setup = load_setup("sitl-time-varying")
     plant = Plant(setup)
+    out["backend"] = plant.backend
     cmd = _hover_cmd(setup)
     plant.advance_tick(cmd)
     out["rk4_step_us_median"] = round(_median_us(plant.step_physics, n), 2)
@@ -112,6 +150,8 @@ def main(*, quick: bool = False) -> dict[str, object]:
             batch.step_physics(c)
         rates[str(count)] = round(count * steps / (time.perf_counter() - t0))
     out["batched_vehicle_steps_per_s"] = rates
+    if jit and plant.backend == "compiled":
+        out["jit"] = _jit_costs()
     out["scenario"] = "sitl-time-varying"
     out["machine"] = {
         "platform": platform.platform(),
@@ -122,12 +162,24 @@ def main(*, quick: bool = False) -> dict[str, object]:
         "version": sys.version.split()[0],
         "implementation": platform.python_implementation(),
         "numpy": np.__version__,
+        "numba": _numba_version(),
     }
+    out["load_average_1min"] = round(os.getloadavg()[0], 2)
     return out
+
+
+def _numba_version() -> str | None:
+    try:
+        import numba
+    except ImportError:
+        return None
+    return numba.__version__
 
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer repetitions")
+    parser.add_argument("--backend", choices=("auto", "compiled", "reference"), help="the Plant to measure")
+    parser.add_argument("--no-jit", action="store_true", help="skip the compile-time measurement")
     args = parser.parse_args()
-    print(json.dumps(main(quick=args.quick)))
+    print(json.dumps(main(quick=args.quick, backend=args.backend, jit=not args.no_jit)))

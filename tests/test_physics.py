@@ -341,9 +341,10 @@ def test_fast_rk4_equals_reference_bit_for_bit(vehicle: str, actuation: str) -> 
         assert inline(x, act, 1e-3, 1 / 1.8, t) == air(x, act, 1e-3, 1 / 1.8, dist)
 
 
-def test_pure_step_equals_plant() -> None:
+@pytest.mark.parametrize("backend", ["auto", "reference"])
+def test_pure_step_equals_plant(backend: str) -> None:
     setup = load_setup("sitl-time-varying")
-    plant = Plant(setup)
+    plant = Plant(setup, backend=backend)
     model = build_model(setup)
     state = plant.state
     cmd = rotor_command_for_wrench(setup.vehicle, 3.5 * G, (0.01, -0.02, 0.005))

@@ -12,9 +12,10 @@ ENU), ω (body FLU, rad/s), then the rotor speeds (rad/s) with rotor actuation.
 
 This module is the reference. `derivative` and `rk4` only use +, −, ×, ÷ and the ``sqrt`` passed in, in
 a fixed order, and work on floats or numpy rows alike. The fast paths perform exactly the same IEEE
-operations in the same order: `fast.py` (generated straight-line Python, used by `Plant`; tested bit for
-bit) and `batched.derivative_np` (numpy blocks, used by `BatchedPlant`; tested to 1e-12, in practice bit
-for bit). Change the physics here first, then mirror it there.
+operations in the same order: `compiled.py` (numba kernels, `Plant`'s default when numba imports; tested
+bit for bit), `fast.py` (generated straight-line Python, `Plant`'s pure-Python path; tested bit for bit)
+and `batched.derivative_np` (numpy blocks, used by `BatchedPlant`; tested to 1e-12, in practice bit for
+bit). Change the physics here first, then mirror it there.
 
 W⁻ᵀ·d_Γ is computed from R(q) without trigonometry (Sφ = R21/Cθ, Cφ = R22/Cθ, Sθ = −R20,
 Cθ = √(R21² + R22²)); it is singular at θ = ±π/2, as eq. 2's coordinates are.

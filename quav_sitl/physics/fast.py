@@ -4,7 +4,8 @@
 literals, every rotor unrolled and every intermediate a local variable, then compiles it. It performs
 exactly the floating-point operations of the reference (`dynamics.rk4` with `dynamics.derivative`) in
 the same order, so the two agree bit for bit (tests/test_physics.py holds it to that); it is about four
-times faster, which is what keeps a 250 Hz tick (4 RK4 steps + sensors) under 100 µs.
+times faster. It is `Plant`'s pure-Python path (``backend="reference"``, or when numba is missing); the
+numba kernels of `compiled.py` are the default and about eight times faster again.
 """
 
 from __future__ import annotations

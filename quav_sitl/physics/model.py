@@ -189,19 +189,22 @@ def rotor_command_from_controls(vehicle: Vehicle, controls: tuple[float, ...] | 
     speed, still with eq. 8's lag). Values are clamped to [0, 1]; NaN counts as 0. Extra entries beyond
     the rotor count are ignored (HIL_ACTUATOR_CONTROLS has 16); too few raise ValueError.
     """
-    order = vehicle.actuators.motor_order
+    actuators = vehicle.actuators
+    order = actuators.motor_order
     n = len(vehicle.rotors)
     if len(controls) < n:
         raise ValueError(f"need {n} controls, got {len(controls)}")
     motor = vehicle.motor
+    vmax = motor.voltage_max_v
     volts = [0.0] * n
-    for i in range(n):
+    by_voltage = actuators.command == "voltage"
+    for i in range(n):  # once per tick in SITL: lookups hoisted, min(c, 1.0) written as its comparison
         c = float(controls[i])
-        c = 0.0 if not c > 0.0 else min(c, 1.0)  # NaN → 0
-        if vehicle.actuators.command == "voltage":
-            volts[order[i]] = c * motor.voltage_max_v
+        c = 0.0 if not c > 0.0 else (1.0 if 1.0 < c else c)  # NaN → 0
+        if by_voltage:
+            volts[order[i]] = c * vmax
         else:
-            volts[order[i]] = min(steady_voltage(vehicle, c * motor.speed_max_rad_s), motor.voltage_max_v)
+            volts[order[i]] = min(steady_voltage(vehicle, c * motor.speed_max_rad_s), vmax)
     return RotorCommand(voltage_v=tuple(volts))
 
 

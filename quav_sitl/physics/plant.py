@@ -3,17 +3,23 @@
 It owns the state, the sim clock (an integer physics-step count), the gust processes and the sensor
 noise state; its randomness comes from ``np.random.SeedSequence(seed).spawn(2)`` (disturbances,
 sensors) unless the caller passes generators. No I/O, no clocks.
+
+Two implementations of the same arithmetic (`backend.py`): ``compiled`` runs a whole tick, and a sensor
+reading, in one numba call each (`compiled.py`); ``reference`` runs `fast.py`'s generated Python, itself
+equal bit for bit to `dynamics.py`. They give the same trajectory bit for bit.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from types import ModuleType
 
 import numpy as np
 
 from quav_sitl.frames import ZURICH, GeoPoint, quat_to_euler
 from quav_sitl.params import Setup
+from quav_sitl.physics.backend import Backend, resolve
 from quav_sitl.physics.disturbances import GustProcess
 from quav_sitl.physics.dynamics import actuation_of, constants, step_vector, touch_down
 from quav_sitl.physics.fast import compile_accel, compile_disturbance, compile_rk4
@@ -58,6 +64,9 @@ class Plant:
     >>> plant = Plant(load_setup("hover"), seed=1)
     >>> state = plant.advance_tick(RotorCommand(voltage_v=(9.5,) * 4))  # physics_steps_per_tick steps
     >>> imu = plant.sensors()                                           # HIL_SENSOR contents at plant.t_us
+
+    ``backend``: ``"auto"``, ``"compiled"`` or ``"reference"`` (None: ``$QUAV_PHYSICS``, see `backend.py`);
+    the one in use is `backend`.
     """
 
     def __init__(
@@ -69,30 +78,40 @@ class Plant:
         home: GeoPoint = ZURICH,
         disturbance_rng: np.random.Generator | None = None,
         sensor_rng: np.random.Generator | None = None,
+        backend: str | None = None,
     ) -> None:
+        self.backend: Backend
+        self.backend, kernels = resolve(backend)
+        self._kern: ModuleType | None = kernels
         self.setup = setup
         self.model: PlantModel = build_model(setup, actuation=actuation)
         rates = setup.scenario.rates
         self.steps_per_tick = rates.physics_steps_per_tick
         self.ticks_per_gps = rates.control_hz // rates.gps_hz
         self._k = constants(self.model)
-        self._fast = compile_rk4(self.model, post=True)
-        self._fast_inline = compile_rk4(self.model, post=True, inline=True)[0]
         self._rotors = self.model.actuation == "rotors"
         self._n_act = self.model.n_rotors
         self._vmax = self.model.voltage_max_v
-        self._dist = compile_disturbance(self.model)
-        self._dist_now = compile_disturbance(self.model, stages=False)
-        self._accel_fast = compile_accel(self.model)
+        if kernels is None:  # the reference's generated straight-line Python (fast.py)
+            self._fast = compile_rk4(self.model, post=True)
+            self._fast_inline = compile_rk4(self.model, post=True, inline=True)[0]
+            self._dist = compile_disturbance(self.model)
+            self._dist_now = compile_disturbance(self.model, stages=False)
+            self._accel_fast = compile_accel(self.model)
         self._h = self.model.dt_s
         self._hz = self.model.physics_hz
         self._seed = setup.scenario.seed if seed is None else seed
         self._given_rngs = (disturbance_rng, sensor_rng)
-        self.sensor_model = SensorModel(
+        sensors = SensorModel if kernels is None else kernels.CompiledSensorModel
+        self.sensor_model = sensors(
             setup.noise, imu_rate_hz=rates.control_hz, gps_rate_hz=rates.gps_hz,
             gravity_mps2=setup.vehicle.gravity_mps2, home=home,
         )  # fmt: skip
         self.reset()
+        if kernels is not None:  # compile (or load from numba's cache) now, not on the first tick
+            kernels.advance(self._xa, self._act, self._m, 0, 0, self._on_ground)  # no step: nothing changes
+            sa = self.sensor_model.array.copy()  # the biases stay as they are
+            kernels.sense(self._xa, self._act, self._m, 0, self._on_ground, sa, np.zeros((1, 20)), 0)
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -129,6 +148,13 @@ class Plant:
         self.sensor_model.reset(self.sensor_rng)
         self.invalid_commands = 0
         self._mass_from, self._mass_until, self._inv_mass = math.inf, -math.inf, 1.0
+        if self._kern is not None:  # the compiled path's state: one array the kernels update in place
+            kern, n, nx = self._kern, self.steps_per_tick, len(self._x)
+            self._m = kern.pack_model(m, self._gust_f, self._gust_g)
+            self._xa = xa = kern.state_array(self._x, self._gust_f, self._gust_g, n)
+            self._x_view, self._gust_view = xa[:nx], xa[nx : nx + 6]
+            cols = 3 * ((self._gust_f is not None) + (self._gust_g is not None))
+            self._normals = {k: xa[nx + 6 : nx + 6 + k * cols] for k in (1, n)} if cols else None
 
     def _idle_act(self) -> tuple[float, ...]:
         """The actuation that holds the initial state: hover rotors or thrust airborne, zero on the ground."""
@@ -196,6 +222,9 @@ class Plant:
         """One physics step with ``command`` (None: the last command)."""
         if command is not None:
             self._act = actuation_of(self.model, command)
+        if self._kern is not None:
+            self._advance_compiled(1)
+            return
         t = self._step / self._hz
         dist = self._samples(t)
         self._x, self._on_ground = step_vector(
@@ -213,14 +242,20 @@ class Plant:
         A command with a non-finite value is counted in `invalid_commands` and the last one is held.
         """
         if type(command) is RotorCommand and self._rotors and len(command.voltage_v) == self._n_act:
-            vmax = self._vmax
-            act = tuple([min(max(float(u), 0.0), vmax) for u in command.voltage_v])  # as actuation_of
+            vmax = self._vmax  # min(max(u, 0.0), vmax) as actuation_of, as comparisons (vmax > 0: validated)
+            act = tuple(
+                [vmax if vmax < u else (0.0 if 0.0 > u else u) for u in map(float, command.voltage_v)]
+            )
+            finite = math.isfinite(sum(act))  # each is in [0, vmax] or NaN: the sum cannot overflow
         else:
             act = actuation_of(self.model, command)
-        if not all(math.isfinite(a) for a in act):
+            finite = all(math.isfinite(a) for a in act)
+        if not finite:
             self.invalid_commands += 1
             act = self._act  # hold the last valid command
         self._act = act
+        if self._kern is not None:
+            return self._advance_compiled(self.steps_per_tick)
         if self._gust_f is not None or self._gust_g is not None or self._on_ground:
             for _ in range(self.steps_per_tick):
                 self.step_physics()
@@ -243,6 +278,26 @@ class Plant:
                     self.step_physics()
                 return PlantState.from_vector(self._x, on_ground=self._on_ground)
         self._x, self._step = x, step_i
+        return PlantState.from_vector(x, on_ground=on_ground)
+
+    def _advance_compiled(self, n: int) -> PlantState:
+        """``n`` physics steps in one kernel call. The gusts' normals for all n steps are drawn first: the
+        same numbers step_physics draws one step at a time (nothing else draws from that generator)."""
+        normals = self._normals
+        if normals is not None:
+            self.disturbance_rng.standard_normal(out=normals[n])
+        self._on_ground = on_ground = self._kern.advance(  # type: ignore[union-attr]
+            self._xa, self._act, self._m, self._step, n, self._on_ground
+        )
+        self._step += n
+        x = self._x = self._x_view.tolist()
+        if normals is not None:  # the gust processes, for truth() and the reference's view of the state
+            g = self._gust_view.tolist()
+            f, t = self._gust_f, self._gust_g
+            if f is not None:
+                self._gust_f = GustProcess(f.mean, f.sigma, f.decay, f.drive, (g[0], g[1], g[2]))
+            if t is not None:
+                self._gust_g = GustProcess(t.mean, t.sigma, t.decay, t.drive, (g[3], g[4], g[5]))
         return PlantState.from_vector(x, on_ground=on_ground)
 
     def _update_mass(self, t: float) -> None:
@@ -269,14 +324,21 @@ class Plant:
 
     def truth(self) -> Truth:
         x = self._x
-        d_f, d_g = self._disturbance_now()
+        if self._kern is not None:
+            sm = self.sensor_model
+            self._kern.now(self._xa, self._act, self._m, self._step, self._on_ground, sm.array)
+            v = sm.now_view.tolist()
+            d_f, d_g, accel = (v[0], v[1], v[2]), (v[3], v[4], v[5]), (v[6], v[7], v[8])
+        else:
+            d_f, d_g = self._disturbance_now()
+            accel = self._accel(d_f, d_g)
         q = (x[6], x[7], x[8], x[9])
         return Truth(
             t_us=self.t_us,
             t_s=self.t_us / 1e6,
             pos_enu_m=(x[0], x[1], x[2]),
             vel_enu_mps=(x[3], x[4], x[5]),
-            accel_enu_mps2=self._accel(d_f, d_g),
+            accel_enu_mps2=accel,
             q_wxyz=q,
             euler_rad=quat_to_euler(q),
             omega_body_rad_s=(x[10], x[11], x[12]),
@@ -289,6 +351,12 @@ class Plant:
 
     def sensors(self, rng: np.random.Generator | None = None) -> ImuSample:
         """HIL_SENSOR contents at the current time (advances the sensor biases by one tick)."""
+        kern = self._kern
+        if kern is not None:  # one call: d_F, the acceleration, the IMU
+            sm = self.sensor_model
+            row = sm.row(self.sensor_rng if rng is None else rng)
+            kern.sense(self._xa, self._act, self._m, self._step, self._on_ground, sm.array, sm.block, row)
+            return sm.reading(self._step * 1_000_000 // self._hz)
         x = self._x
         d_f, d_g = self._disturbance_now()
         return self.sensor_model.imu(

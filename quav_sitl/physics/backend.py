@@ -1,0 +1,59 @@
+"""Which implementation a `Plant` runs: the compiled kernels (numba) or the pure-Python reference.
+
+``Plant(setup, backend=...)`` or, when that is not given, the environment variable ``QUAV_PHYSICS``:
+
+- ``auto`` (the default): ``compiled`` when `quav_sitl.physics.compiled` imports (numba is installed and
+  can cache), else ``reference`` with one warning in the log;
+- ``compiled``: the numba kernels (`compiled.py`); an error when they cannot be imported;
+- ``reference``: the pure-Python path (`fast.py`'s generated code, held bit for bit to `dynamics.py`).
+
+Both give the same trajectory bit for bit (tests/test_physics_compiled.py), so the choice changes the
+speed, never a result. Processes started by the stack inherit ``QUAV_PHYSICS``.
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib
+import logging
+import os
+from types import ModuleType
+from typing import Literal
+
+ENV = "QUAV_PHYSICS"
+Backend = Literal["compiled", "reference"]
+CHOICES = ("auto", "compiled", "reference")
+
+log = logging.getLogger(__name__)
+
+
+@functools.cache
+def _load() -> tuple[ModuleType | None, str]:
+    """The compiled module, or None and why not (imported once per process)."""
+    try:
+        return importlib.import_module("quav_sitl.physics.compiled"), ""
+    except Exception as exc:  # ImportError, or numba's RuntimeError when no cache directory is writable
+        reason = f"{type(exc).__name__}: {exc}"
+        log.warning("compiled physics unavailable (%s); using the pure-Python reference", reason)
+        return None, reason
+
+
+def resolve(requested: str | None = None) -> tuple[Backend, ModuleType | None]:
+    """(backend, compiled module or None) for ``requested`` (None: ``$QUAV_PHYSICS``, default auto)."""
+    source = "backend" if requested is not None else ENV
+    choice = requested if requested is not None else os.environ.get(ENV, "") or "auto"
+    if choice not in CHOICES:
+        raise ValueError(f"{source} must be one of 'auto', 'compiled', 'reference', got {choice!r}")
+    if choice == "reference":
+        return "reference", None
+    module, reason = _load()
+    if module is None:
+        if choice == "compiled":
+            raise RuntimeError(f"{source} 'compiled' needs numba: {reason}")
+        return "reference", None
+    return "compiled", module
+
+
+def compiled_available() -> bool:
+    """True when the compiled kernels can be used in this process."""
+    return _load()[0] is not None
