@@ -93,3 +93,17 @@ def test_commands_always_in_range(name: str, u1: float, tx: float, ty: float, tz
 def test_nan_input_gives_zero_not_nan() -> None:
     alloc = Allocator(load_vehicle("paper-plus")).allocate(float("nan"), (float("nan"), 0.0, 0.0))
     assert alloc.controls == (0.0, 0.0, 0.0, 0.0)
+
+
+_AXIS = st.floats(-3.0, 3.0) | st.floats(-0.01, 0.01) | st.sampled_from([0.0, math.nan, math.inf, -1e30])
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.sampled_from(["paper-plus", "px4-quadx"]),
+    st.floats(-10.0, 100.0) | st.sampled_from([math.nan, math.inf, 0.0, 1e30]),
+    st.tuples(_AXIS, _AXIS, _AXIS),
+)
+def test_the_fast_allocation_is_bit_for_bit_the_reference(vehicle: str, thrust: float, torque: tuple) -> None:
+    allocator = Allocator(load_vehicle(vehicle))
+    assert repr(allocator.allocate(thrust, torque)) == repr(allocator.allocate_reference(thrust, torque))

@@ -115,3 +115,21 @@ def test_sig_preserves_sign() -> None:
 def test_rejects_bad_parameters() -> None:
     with pytest.raises(ValueError, match=r"eps_s must be > 0, got 0\.0"):
         FiniteTimeDifferentiator(eps_s=0.0)
+
+
+@settings(deadline=None, max_examples=60)
+@given(
+    st.lists(st.floats(-3.0, 3.0, allow_nan=False), min_size=2, max_size=120),
+    st.sampled_from([0.004, 0.00025, 0.001, 0.0037]),
+    st.sampled_from([0.04, 0.02, 0.1]),
+)
+def test_the_compiled_sub_step_loop_is_bit_for_bit_the_reference(
+    values: list[float], dt: float, eps: float
+) -> None:
+    from firmware_bridge.control import compiled
+
+    assert compiled.differentiator_steps is not None, "numba is a dependency: the compiled loop must load"
+    fast = FiniteTimeDifferentiator(eps_s=eps, compiled=True)
+    slow = FiniteTimeDifferentiator(eps_s=eps, compiled=False)
+    for v in values:
+        assert repr(fast.update(v, dt)) == repr(slow.update(v, dt))

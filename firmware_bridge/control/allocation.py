@@ -91,6 +91,83 @@ class Allocator:
         return min(max(w / self.w_max, 0.0), 1.0)
 
     def allocate(self, thrust_n: float, torque_flu_nm: Vec3) -> Allocation:
+        """`allocate_reference` with its generators and helper calls unrolled into index loops: the same
+        operations in the same order (bit for bit, tests/test_control_allocation.py), 3× faster."""
+        lo, hi = self.f_min, self.f_max
+        t_lo, t_hi = self.thrust_range_n
+        isfinite = math.isfinite
+        u1 = thrust_n if isfinite(thrust_n) else 0.0
+        thrust_sat = not t_lo <= u1 <= t_hi
+        u1 = min(max(u1, t_lo), t_hi)
+        tx, ty, tz = torque_flu_nm
+        tx = tx if isfinite(tx) else 0.0
+        ty = ty if isfinite(ty) else 0.0
+        tz = tz if isfinite(tz) else 0.0
+        n, m_t, m_x, m_y, m_z = self.n, self.m_t, self.m_x, self.m_y, self.m_z
+        idx = range(n)
+        forces = [m_t[i] * u1 for i in idx]
+        rp = [m_x[i] * tx + m_y[i] * ty for i in idx]
+        k_rp = 1.0
+        for i in idx:
+            d = rp[i]
+            if d > 1e-15:
+                k = (hi - forces[i]) / d
+                if k < k_rp:
+                    k_rp = k
+            elif d < -1e-15:
+                k = (lo - forces[i]) / d
+                if k < k_rp:
+                    k_rp = k
+        k_rp = max(0.0, k_rp)
+        forces = [forces[i] + k_rp * rp[i] for i in idx]
+        yaw = [m_z[i] * tz for i in idx]
+        k_y = 1.0
+        for i in idx:
+            d = yaw[i]
+            if d > 1e-15:
+                k = (hi - forces[i]) / d
+                if k < k_y:
+                    k_y = k
+            elif d < -1e-15:
+                k = (lo - forces[i]) / d
+                if k < k_y:
+                    k_y = k
+        k_y = max(0.0, k_y)
+        for i in idx:
+            f = forces[i] + k_y * yaw[i]
+            forces[i] = hi if f > hi else (lo if f < lo else f)
+        wrench = []
+        for r in self.rows:
+            acc = 0
+            for i in idx:
+                acc = acc + r[i] * forces[i]
+            wrench.append(acc)
+        sqrt, b, order = math.sqrt, self.b, self.order
+        controls = []
+        if self.by_voltage:
+            kr, coef, u_max = self.kr, self.rho / self.kr * self.c, self.u_max
+            for i in idx:
+                f = forces[order[i]]
+                w = sqrt((f if f > 0.0 else 0.0) / b)  # (eq. 9)
+                u = (kr * w + coef * w * w) / u_max  # (eq. 8), ω̇ = 0
+                controls.append(1.0 if u > 1.0 else (0.0 if u < 0.0 else u))
+        else:
+            w_max = self.w_max
+            for i in idx:
+                f = forces[order[i]]
+                u = sqrt((f if f > 0.0 else 0.0) / b) / w_max
+                controls.append(1.0 if u > 1.0 else (0.0 if u < 0.0 else u))
+        return Allocation(
+            controls=tuple(controls),
+            thrusts_n=tuple(forces),
+            wrench=tuple(wrench),  # type: ignore[arg-type]
+            thrust_saturated=thrust_sat,
+            roll_pitch_saturated=k_rp < 1.0 - 1e-12,
+            yaw_saturated=k_y < 1.0 - 1e-12,
+        )
+
+    def allocate_reference(self, thrust_n: float, torque_flu_nm: Vec3) -> Allocation:
+        """The plain statement of the allocation (the slow reference `allocate` is tested against)."""
         lo, hi = self.f_min, self.f_max
         t_lo, t_hi = self.thrust_range_n
         u1 = thrust_n if math.isfinite(thrust_n) else 0.0

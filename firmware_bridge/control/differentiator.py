@@ -16,7 +16,8 @@ Departures from the paper, both deliberate:
   predictive first-order hold), so that the jump at each sample is only of order v̈·dt²; this cuts
   the 250 Hz second-derivative error about eight-fold at no cost in lag. ``hold="staircase"`` is the
   literal reading.
-- The ODE is integrated over the tick with explicit Euler sub-steps no longer than ``max_substep_s``.
+- The ODE is integrated over the tick with explicit Euler sub-steps (compiled by numba when it is
+  installed, `firmware_bridge.control.compiled`, bit for bit this code) no longer than ``max_substep_s``.
   The fractional powers have unbounded gain at zero, so any fixed-step scheme chatters in a small
   neighbourhood of the solution; 0.25 ms (one sub-step per 4 kHz tick, sixteen per
   250 Hz tick) keeps that chatter near 0.5 rad/s² on sin(t). The
@@ -29,6 +30,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from typing import Literal
+
+from firmware_bridge.control.compiled import differentiator_steps as _STEPS
 
 _K1 = 4.0 * 2.0 ** (3.0 / 5.0)  # (eq. 59): 2^{3/5}·4
 _K2 = 4.0
@@ -52,6 +55,7 @@ class FiniteTimeDifferentiator:
     x3: float = 0.0
     v_prev: float = 0.0
     initialised: bool = False
+    compiled: bool = True  # use the compiled sub-step loop when it is available (bit for bit the same)
 
     def __post_init__(self) -> None:
         if not self.eps_s > 0:
@@ -91,8 +95,11 @@ class FiniteTimeDifferentiator:
         vi = v
         k1 = _K1 * inv_eps3 * h
         k2 = _K2 * inv_eps3 * h
+        if self.compiled and _STEPS is not None:
+            self.x1, self.x2, self.x3 = x1, x2, x3 = _STEPS(x1, x2, x3, vi, slope, n, h, eps, eps2, k1, k2)
+            return x1, x2, x3
         cbrt = math.cbrt
-        for _ in range(n):
+        for _ in range(n):  # the reference (firmware_bridge/control/compiled.py runs the same, compiled)
             # (eq. 59): ε³·ẋ3 = −2^{3/5}·4·sig^{1/3}(x1 − v + sig^{9/7}(ε·x2)) − 4·sig^{3/5}(ε²·x3)
             s = eps * x2
             a = x1 - vi + (s**_P97 if s >= 0.0 else -((-s) ** _P97))
