@@ -19,7 +19,9 @@ the same seed gives the same dataset:
   ``disturbance.torque_scale`` is kept as the scenario has it); sinusoid phases uniform in [0, 2π) and
   frequencies scaled by 0.75–1.33; a ramp's start and length drawn within the flight, its final value
   scaled by ``ramp_factor`` (0.5–1.25: a ramp is meant to pass the vehicle's authority, as in
-  ``alert-ramp``, not to blow it away); a gust's correlation time scaled by 0.5–2;
+  ``alert-ramp``, not to blow it away) and its horizontal direction turned about the vertical by a
+  heading uniform in ``ramp_heading_rad`` (default [0, 0]: the scenario's own direction; nothing is
+  drawn then, so the other draws are unchanged); a gust's correlation time scaled by 0.5–2;
 - optional gusts: a channel the scenario leaves without disturbance gets, with probability
   ``gust_probability``, a Gauss–Markov gust (force σ 0.2–0.8 N, mean within ±0.5 N; torque σ up to
   0.02 N·m, the range of ``sitl-gust``);
@@ -27,6 +29,9 @@ the same seed gives the same dataset:
 
 A variant is a scenario name plus ``--set``-style overrides (a nested mapping, JSON in the file's
 metadata), so any flight can be flown again with ``load_setup(name, overrides=...)``.
+
+With ``--no-shipped`` (``shipped = false``) variant 0 is left out and variants 1 … runs are flown, e.g.
+to keep a scenario that evaluates a model (``alert-ramp`` as shipped) out of its training data.
 
 Output: ONE CSV recording (DESIGN.md §7) with the columns of `quav record` (`quav_sitl.record.COLUMNS`,
 rows built by the same `joined_row`): one flight per (vehicle, run_id), run_ids ``first_run_id``,
@@ -87,6 +92,7 @@ class VariantRanges:
     force_factor: tuple[float, float] = (0.5, 2.0)
     torque_factor: tuple[float, float] = (0.5, 1.0)
     ramp_factor: tuple[float, float] = (0.5, 1.25)
+    ramp_heading_rad: tuple[float, float] = (0.0, 0.0)
     gust_probability: float = 0.5
 
     def __post_init__(self) -> None:
@@ -101,6 +107,11 @@ class VariantRanges:
             lo, hi = getattr(self, name)
             if not 0 <= lo <= hi:
                 raise InvalidValue(name, f"must be [low, high] with 0 <= low <= high, got [{lo}, {hi}]")
+        lo, hi = self.ramp_heading_rad
+        if not -math.pi <= lo <= hi <= math.pi:
+            raise InvalidValue(
+                "ramp_heading_rad", f"must be [low, high] with -pi <= low <= high <= pi, got [{lo}, {hi}]"
+            )
         if not 0 <= self.gust_probability <= 1:
             raise InvalidValue("gust_probability", f"must be in [0, 1], got {self.gust_probability}")
 
@@ -159,6 +170,7 @@ def _draw_disturbance(
     ramp_factor: tuple[float, float],
     channel: str,
     gust_probability: float,
+    ramp_heading_rad: tuple[float, float] = (0.0, 0.0),
 ) -> dict[str, Any] | None:
     """A new table for one disturbance channel (None: leave the scenario's)."""
     if isinstance(shipped, SinusoidDisturbance):
@@ -176,6 +188,10 @@ def _draw_disturbance(
         final = np.multiply(shipped.rate_per_s, shipped.stop_s - shipped.start_s) * _factors(rng, ramp_factor)
         start = float(rng.uniform(0.1, 0.4)) * duration_s
         length = float(rng.uniform(0.3, 0.5)) * duration_s
+        if ramp_heading_rad[1] > ramp_heading_rad[0]:
+            heading = float(rng.uniform(*ramp_heading_rad))
+            c, s = math.cos(heading), math.sin(heading)
+            final = np.array([c * final[0] - s * final[1], s * final[0] + c * final[1], final[2]])
         return {
             "kind": "ramp",
             "start_s": _r(start),
@@ -246,6 +262,7 @@ def draw_variant(
             ramp_factor=ranges.ramp_factor,
             channel=channel,
             gust_probability=ranges.gust_probability,
+            ramp_heading_rad=ranges.ramp_heading_rad,
         )
         if table is not None:
             disturbance[channel] = table
@@ -330,6 +347,7 @@ class DatasetConfig:
     controller: str = "smc"
     duration_s: float | None = None  # default: each scenario's own
     first_run_id: int = 1
+    shipped: bool = True  # False: leave variant 0 (the scenario as shipped) out, fly variants 1 … runs
     instance: int = 0  # vehicle id instance + 1
     force: bool = False  # replace an existing --out file
     progress: bool = True
@@ -368,7 +386,8 @@ class DatasetConfig:
 
 def plan(config: DatasetConfig) -> list[Variant]:
     """Every flight of the dataset, in order: per scenario (a generator spawned from the seed each),
-    variants 0 … runs-1. Raises ConfigError for an unknown or non-realistic scenario."""
+    variants 0 … runs-1 (1 … runs without ``shipped``). Raises ConfigError for an unknown or
+    non-realistic scenario."""
     children = np.random.SeedSequence(config.seed).spawn(len(config.scenarios))
     variants: list[Variant] = []
     for name, child in zip(config.scenarios, children, strict=True):
@@ -379,9 +398,11 @@ def plan(config: DatasetConfig) -> list[Variant]:
                 "(through the loopback MAVLink link)"
             )
         rng = np.random.default_rng(child)
-        variants += draw_variants(
-            name, runs=config.runs, rng=rng, duration_s=config.duration_s, ranges=config.ranges
-        )
+        drawn = draw_variants(
+            name, runs=config.runs + (0 if config.shipped else 1), rng=rng, duration_s=config.duration_s,
+            ranges=config.ranges,
+        )  # fmt: skip
+        variants += drawn if config.shipped else drawn[1:]
     return variants
 
 
@@ -392,6 +413,7 @@ def _metadata(config: DatasetConfig, variants: Sequence[Variant], vehicle_id: in
         "quav_version": __version__,
         "scenarios": list(config.scenarios),
         "runs": config.runs,
+        "shipped": config.shipped,
         "seed": config.seed,
         "state_source": config.state_source,
         "controller": config.controller,
@@ -503,6 +525,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--first-run-id", dest="first_run_id", type=int, metavar="N", default=sup,
         help="run_id of the first flight; the others follow (1)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--no-shipped", dest="shipped", action="store_false", default=sup,
+        help="leave variant 0 (each scenario as shipped) out: fly variants 1 … runs",
     )  # fmt: skip
     parser.add_argument("--force", action="store_true", default=sup, help="replace an existing --out file")
     parser.add_argument(

@@ -2,21 +2,27 @@
 
 Nothing here touches zenoh, clocks or files; `predictor_service.service` is the shell around it.
 
-- `feature_reader(names)` maps card feature names (``err_norm_m``, ``err_enu_m_0``...) to a function
-  reading them off a `schema.Telemetry` record.
+- `feature_reader(names)` maps card feature names (``err_norm_m``, ``err_enu_m_0``..., or a derived
+  feature of `features.DERIVED`) to a function reading them off a `schema.Telemetry` record.
 - `VehicleWindow` is one vehicle's ring of the last ``lookback`` samples. A new ``run_id`` or a time
   going backwards clears it; a repeated time is skipped.
 - `AlertState` is the hysteresis of one vehicle: it raises ``warning`` (``critical``) when the predicted
   peak exceeds ``warning_m`` (``critical_m``) for ``consecutive`` forecasts in a row, and ``clear``s once
-  the peak falls below ``clear_m`` after an alert. It reports a level change once, never per forecast.
+  the peak has stayed below ``clear_m`` for ``clear_consecutive`` forecasts in a row after an alert (by
+  default ``consecutive``; the service clears after 0.5 s, so that forecasts swinging with an
+  oscillating attitude command do not make an alert chatter). It reports a level change once,
+  never per forecast.
 - `VehicleTracker` holds the windows and alert states of every vehicle served, drops vehicles that have
   been silent too long, and `forecast_pending` forecasts every vehicle with a new sample in one batch.
+  Forecasts are rounded to `FORECAST_DECIMALS` (10 µm) before the hysteresis sees them and before they
+  are published: far below any error that matters, and the JSON payload is shorter and faster to encode.
 """
 
 from __future__ import annotations
 
 import enum
 import math
+import operator
 import re
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field, fields
@@ -24,9 +30,11 @@ from typing import Protocol
 
 import numpy as np
 
+from predictor_service.features import DERIVED
 from quav_sitl import schema
 
 __all__ = [
+    "FORECAST_DECIMALS",
     "AlertLevel",
     "AlertState",
     "Forecaster",
@@ -38,8 +46,10 @@ __all__ = [
     "VehicleWindow",
     "feature_reader",
     "forecast_pending",
+    "rounded_forecasts",
 ]
 
+FORECAST_DECIMALS = 5  # metres: 10 µm
 _FLAT_RE = re.compile(r"^(.+)_([0-9]+)$")
 _TELEMETRY_FIELDS = frozenset(f.name for f in fields(schema.Telemetry))
 
@@ -86,63 +96,109 @@ class Transition:
 class AlertState:
     """Hysteresis of one vehicle's alerts; `update` returns a `Transition` only when the level changes."""
 
-    def __init__(self, thresholds: Thresholds, *, consecutive: int) -> None:
+    def __init__(
+        self, thresholds: Thresholds, *, consecutive: int, clear_consecutive: int | None = None
+    ) -> None:
         if consecutive < 1:
             raise ValueError(f"consecutive must be >= 1, got {consecutive}")
+        if clear_consecutive is not None and clear_consecutive < 1:
+            raise ValueError(f"clear_consecutive must be >= 1, got {clear_consecutive}")
         self.thresholds = thresholds
         self.consecutive = consecutive
+        self.clear_consecutive = consecutive if clear_consecutive is None else clear_consecutive
         self.level = AlertLevel.OK
         self._above_warning = 0
         self._above_critical = 0
+        self._below_clear = 0
 
     def reset(self) -> None:
         """Back to ``ok`` without publishing anything (a new run)."""
         self.level = AlertLevel.OK
         self._above_warning = 0
         self._above_critical = 0
+        self._below_clear = 0
 
     def update(self, peak_pred_m: float) -> Transition | None:
         th = self.thresholds
         self._above_warning = self._above_warning + 1 if peak_pred_m > th.warning_m else 0
         self._above_critical = self._above_critical + 1 if peak_pred_m > th.critical_m else 0
+        self._below_clear = self._below_clear + 1 if peak_pred_m < th.clear_m else 0
         if self.level is not AlertLevel.CRITICAL and self._above_critical >= self.consecutive:
             self.level = AlertLevel.CRITICAL
             return Transition("critical", peak_pred_m, th.critical_m)
         if self.level is AlertLevel.OK and self._above_warning >= self.consecutive:
             self.level = AlertLevel.WARNING
             return Transition("warning", peak_pred_m, th.warning_m)
-        if self.level is not AlertLevel.OK and peak_pred_m < th.clear_m:
+        if self.level is not AlertLevel.OK and self._below_clear >= self.clear_consecutive:
             self.reset()
             return Transition("clear", peak_pred_m, th.clear_m)
         return None
 
 
 def feature_reader(names: Sequence[str]) -> Callable[[schema.Telemetry], list[float]]:
-    """A function returning the named features of a telemetry record (``err_enu_m_0`` → ``err_enu_m[0]``).
+    """A function returning the named features of a telemetry record (``err_enu_m_0`` → ``err_enu_m[0]``;
+    a derived feature of `features.DERIVED` is computed from its inputs).
 
     Raises ValueError for a name that is no telemetry field. The function raises `schema.SchemaError`
-    when a feature is null in the record.
+    when a feature is null (or not a number) in the record.
     """
-    getters: list[tuple[str, int | None]] = []
-    for name in names:
+
+    def getter(name: str) -> tuple[str, int | None]:
         if name in _TELEMETRY_FIELDS:
-            getters.append((name, None))
-            continue
+            return (name, None)
         match = _FLAT_RE.match(name)
         if match is None or match.group(1) not in _TELEMETRY_FIELDS:
             raise ValueError(f"feature {name!r} is not a telemetry field")
-        getters.append((match.group(1), int(match.group(2))))
+        return (match.group(1), int(match.group(2)))
+
+    # every telemetry value needed, once; per feature, the positions of its inputs and its function
+    inputs: list[tuple[str, int | None]] = []
+    plan: list[tuple[str, tuple[int, ...], Callable[..., float] | None]] = []
+    for name in names:
+        derived = DERIVED.get(name)
+        wanted = [getter(i) for i in derived.inputs] if derived is not None else [getter(name)]
+        positions = []
+        for item in wanted:
+            if item not in inputs:
+                inputs.append(item)
+            positions.append(inputs.index(item))
+        plan.append((name, tuple(positions), None if derived is None else derived.fn))
+    field_names = list(dict.fromkeys(f for f, _ in inputs))
+    get_fields = operator.attrgetter(*field_names)
+    steps = [(field_names.index(f), index) for f, index in inputs]
+    single = len(field_names) == 1
+    plain = [positions[0] if fn is None else None for _, positions, fn in plan]
+
+    def slow(record: schema.Telemetry) -> list[float]:
+        """The checks, feature by feature, for a record the fast path did not take."""
+        for label, positions, _ in plan:
+            for k in positions:
+                name, index = inputs[k]
+                value = getattr(record, name)
+                if index is not None:
+                    value = None if value is None or index >= len(value) else value[index]
+                if value is None or isinstance(value, bool | str):
+                    raise schema.SchemaError(f"{record.SCHEMA}: feature {label!r} is not available")
+        flat = [float(v) for v in _flat(record)]
+        return [flat[p] if p is not None else float(fn(*(flat[k] for k in ks)))  # type: ignore[misc]
+                for p, (_, ks, fn) in zip(plain, plan, strict=True)]  # fmt: skip
+
+    def _flat(record: schema.Telemetry) -> list[object]:
+        values = get_fields(record)
+        if single:
+            values = (values,)
+        return [values[f] if index is None else values[f][index] for f, index in steps]
 
     def read(record: schema.Telemetry) -> list[float]:
-        values = []
-        for (name, index), label in zip(getters, names, strict=True):
-            value = getattr(record, name)
-            if index is not None:
-                value = None if value is None or index >= len(value) else value[index]
-            if value is None or isinstance(value, bool | str):
-                raise schema.SchemaError(f"{record.SCHEMA}: feature {label!r} is not available")
-            values.append(float(value))
-        return values
+        try:
+            flat = _flat(record)
+        except (TypeError, IndexError):  # a null vector, or a vector too short
+            return slow(record)
+        for value in flat:
+            if type(value) is not float:  # validated records hold floats; None, bool, str are not
+                return slow(record)
+        return [flat[p] if p is not None else fn(*(flat[k] for k in ks))  # type: ignore[misc]
+                for p, (_, ks, fn) in zip(plain, plan, strict=True)]  # fmt: skip
 
     return read
 
@@ -154,11 +210,15 @@ class PushResult(enum.StrEnum):
 
 
 class VehicleWindow:
-    """The last `lookback` feature rows of one vehicle, oldest first, and the newest sample's identity."""
+    """The last `lookback` feature rows of one vehicle, oldest first, and the newest sample's identity.
+
+    The ring is stored twice over (row i also at i + lookback), so a full window is always one contiguous
+    slice, read without reordering.
+    """
 
     def __init__(self, lookback: int, n_features: int) -> None:
         self.lookback = lookback
-        self._rows = np.zeros((lookback, n_features), dtype=np.float32)
+        self._rows = np.zeros((2 * lookback, n_features), dtype=np.float32)
         self._next = 0  # ring position of the next row
         self.count = 0  # rows held, at most lookback
         self.run_id: int | None = None
@@ -182,16 +242,25 @@ class VehicleWindow:
         elif self.t_us is not None and t_us == self.t_us:
             return PushResult.DUPLICATE
         self._rows[self._next] = row
+        self._rows[self._next + self.lookback] = row
         self._next = (self._next + 1) % self.lookback
         self.count = min(self.count + 1, self.lookback)
         self.run_id, self.t_us, self.t_s = run_id, t_us, t_s
         return result
 
     def array(self) -> np.ndarray:
-        """The window, oldest row first: ``(count, n_features)``."""
+        """The window, oldest row first: ``(count, n_features)`` (a copy)."""
+        return self.view().copy()
+
+    def view(self) -> np.ndarray:
+        """The window as a read-only view into the ring (valid until the next `push`)."""
         if self.count < self.lookback:
-            return self._rows[: self.count].copy()
-        return np.roll(self._rows, -self._next, axis=0)
+            view = self._rows[: self.count]
+        else:
+            view = self._rows[self._next : self._next + self.lookback]
+        view = view.view()
+        view.flags.writeable = False
+        return view
 
 
 class Forecaster(Protocol):
@@ -237,6 +306,7 @@ class VehicleTracker:
     features: tuple[str, ...]
     thresholds_for: Callable[[int], Thresholds]
     consecutive: int = 3
+    clear_consecutive: int | None = None  # None: consecutive
     vehicles: frozenset[int] = frozenset()  # empty: every vehicle
     _vehicles: dict[int, _Vehicle] = field(default_factory=dict)
 
@@ -259,7 +329,11 @@ class VehicleTracker:
         if entry is None:
             entry = _Vehicle(
                 VehicleWindow(self.lookback, len(self.features)),
-                AlertState(self.thresholds_for(record.vehicle), consecutive=self.consecutive),
+                AlertState(
+                    self.thresholds_for(record.vehicle),
+                    consecutive=self.consecutive,
+                    clear_consecutive=self.clear_consecutive,
+                ),
                 now_s,
             )
             self._vehicles[record.vehicle] = entry
@@ -283,15 +357,15 @@ class VehicleTracker:
         ids = [v for v, e in sorted(self._vehicles.items()) if e.pending and e.window.full]
         if not ids:
             return [], np.zeros((0, self.lookback, len(self.features)), dtype=np.float32)
-        return ids, np.stack([self._vehicles[v].window.array() for v in ids])
+        return ids, np.stack([self._vehicles[v].window.view() for v in ids])
 
     def apply(self, ids: Iterable[int], predictions: np.ndarray) -> list[VehicleForecast]:
         """Feed each vehicle's forecast (a row of `predictions`) to its alert state; clears pending."""
         out = []
-        for vehicle, row in zip(ids, predictions, strict=True):
+        for vehicle, row in zip(ids, rounded_forecasts(predictions).tolist(), strict=True):
             entry = self._vehicles[vehicle]
             entry.pending = False
-            values = tuple(float(x) for x in row)
+            values = tuple(row)
             transition = entry.alerts.update(max(values))
             w = entry.window
             assert w.run_id is not None and w.t_us is not None and w.t_s is not None
@@ -299,6 +373,11 @@ class VehicleTracker:
         for entry in self._vehicles.values():
             entry.pending = False
         return out
+
+
+def rounded_forecasts(predictions: np.ndarray) -> np.ndarray:
+    """Forecasts ``(B, H)`` in metres as float64 rounded to `FORECAST_DECIMALS`."""
+    return np.round(np.asarray(predictions, dtype=np.float64), FORECAST_DECIMALS)
 
 
 def forecast_pending(tracker: VehicleTracker, model: Forecaster) -> list[VehicleForecast]:

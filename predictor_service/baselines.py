@@ -278,6 +278,8 @@ class SearchedLstm:
         self.candidates = candidates
         self.feature_sets = tuple(feature_sets)
         self.base = base or HyperParams()
+        if len(self.feature_sets) == 1:  # not searched: the one set given, not the base's own
+            self.base = replace(self.base, features=self.feature_sets[0])
         self.seed = seed
         self.validation_fraction = validation_fraction
         self.candidate_time_limit_s = candidate_time_limit_s

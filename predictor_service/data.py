@@ -5,7 +5,10 @@
   feature column is not finite (e.g. a joined file's truth-only rows) are dropped, and a flight is cut
   into segments where samples are missing (a gap longer than 1.5 sample intervals), so a window never
   spans a gap. Every flight must share one sample interval (50 Hz for `quav dataset` and `quav record`).
+  With ``max_target``, a flight ends at its first sample whose target exceeds it (the vehicle is lost:
+  an ``alert-ramp`` flight's error grows to ~1 km, which would dominate every fit and every metric).
 - The target is ``err_norm_m`` (‖P − P_d‖ from the controller's estimate); it is always input feature 0.
+  Features are recording columns or derived from them (`features.DERIVED`, computed here when loading).
 - Splits (`Split`): `paper_split` cuts every flight chronologically (first 70 % train, last 30 % test);
   `holdout_split` holds out whole flights. The training part never contains a test sample; a test part
   may carry the samples just before it as input context (``score_from``), as a forecaster running
@@ -27,6 +30,7 @@ from types import MappingProxyType
 
 import numpy as np
 
+from predictor_service.features import DERIVED
 from quav_sitl.recording import read_csv_recording
 
 __all__ = [
@@ -39,6 +43,7 @@ __all__ = [
     "WindowSet",
     "dataset_files",
     "dataset_hash",
+    "derive_features",
     "holdout_split",
     "load_flights",
     "paper_split",
@@ -56,9 +61,38 @@ FEATURE_SETS: Mapping[str, tuple[str, ...]] = MappingProxyType(
             "vel_enu_mps_2",
         ),
         "err_mass": (TARGET, "err_enu_m_0", "err_enu_m_1", "err_enu_m_2", "mass_hat_kg", "u1_n"),
+        # the controller's internal state as well: the commanded tilt and the adaptive disturbance
+        # estimate d̂_F grow for seconds before the tilt saturates and the error runs away (alert-ramp)
+        "err_adaptive": (
+            TARGET, "err_enu_m_0", "err_enu_m_1", "err_enu_m_2", "vel_enu_mps_0", "vel_enu_mps_1",
+            "vel_enu_mps_2", "euler_cmd_rad_0", "euler_cmd_rad_1", "d_hat_f_n_0", "d_hat_f_n_1",
+            "d_hat_f_n_2", "mass_hat_kg", "u1_n",
+        ),
+        # magnitudes that do not depend on the heading of a lateral disturbance, from fields every
+        # controller publishes (the PID and SE(3) controllers have no mass_hat_kg or d_hat_f_n) ...
+        "err_tilt": (
+            TARGET, "err_h_m", "err_enu_m_2", "vel_h_mps", "vel_enu_mps_2", "tilt_cmd_rad", "u1_n",
+        ),
+        # ... and with the SMC's adaptive estimates as well
+        "err_tilt_smc": (
+            TARGET, "err_h_m", "err_enu_m_2", "vel_h_mps", "vel_enu_mps_2", "tilt_cmd_rad", "d_hat_f_h_n",
+            "d_hat_f_n_2", "mass_hat_kg", "u1_n",
+        ),
     }
 )  # fmt: skip
 _ALL_FEATURES = tuple(dict.fromkeys(c for cols in FEATURE_SETS.values() for c in cols))
+_RAW_COLUMNS = tuple(
+    dict.fromkeys(i for c in _ALL_FEATURES for i in (DERIVED[c].inputs if c in DERIVED else (c,)))
+)
+
+
+def derive_features(cols: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """``cols`` (recording columns as arrays; updated in place) plus every derived feature of the feature
+    sets whose inputs it has."""
+    for name, derived in DERIVED.items():
+        if name in _ALL_FEATURES and all(i in cols for i in derived.inputs):
+            cols[name] = derived.on_arrays(*(cols[i] for i in derived.inputs))
+    return cols
 
 
 @dataclass(frozen=True, eq=False)
@@ -152,9 +186,14 @@ def _segments(t_us: np.ndarray, dt_us: float) -> list[slice]:
 
 
 def load_flights(
-    paths: Iterable[str | os.PathLike[str]], *, min_samples: int = 2
+    paths: Iterable[str | os.PathLike[str]], *, min_samples: int = 2, max_target: float | None = None
 ) -> tuple[list[Flight], float]:
-    """Read the recordings; returns the flight segments (in file order) and the sample interval in s."""
+    """Read the recordings; returns the flight segments (in file order) and the sample interval in s.
+
+    With ``max_target``, each flight is cut after its first sample whose target exceeds it.
+    """
+    if max_target is not None and not max_target > 0:
+        raise ValueError(f"max_target must be > 0, got {max_target}")
     files = dataset_files(paths)
     raw: list[tuple[str, int, int, np.ndarray, dict[str, np.ndarray]]] = []
     shared: set[str] | None = None
@@ -163,14 +202,16 @@ def load_flights(
         for needed in ("vehicle", "run_id", "t_us", TARGET):
             if needed not in rec.data:
                 raise ValueError(f"{path}: not a telemetry recording (no column '{needed}')")
-        present = {c for c in _ALL_FEATURES if c in rec.data}
+        present = {c for c in _RAW_COLUMNS if c in rec.data} | {TARGET}
+        present |= {n for n, d in DERIVED.items() if n in _ALL_FEATURES and set(d.inputs) <= present}
         shared = present if shared is None else shared & present
         vehicle = np.asarray(rec.data["vehicle"], dtype=np.float64)
         run_id = np.asarray(rec.data["run_id"], dtype=np.float64)
         ok = np.isfinite(vehicle) & np.isfinite(run_id) & np.isfinite(rec.data["t_us"])
         for v, r in sorted({(int(a), int(b)) for a, b in zip(vehicle[ok], run_id[ok], strict=True)}):
             rows = ok & (vehicle == v) & (run_id == r)
-            cols = {c: np.asarray(rec.data[c], dtype=np.float64)[rows] for c in present}
+            cols = {c: np.asarray(rec.data[c], dtype=np.float64)[rows] for c in present if c in rec.data}
+            cols = derive_features(cols)
             raw.append((str(path), v, r, np.asarray(rec.data["t_us"], dtype=np.float64)[rows], cols))
     assert shared is not None
     for *_, cols in raw:  # a feature column is usable if finite wherever the target is
@@ -191,6 +232,10 @@ def load_flights(
         if np.any(np.diff(t_sorted) == 0):
             raise ValueError(f"{source}: flight (vehicle {v}, run {r}) has two samples with the same t_us")
         cols = {c: a[finite][order] for c, a in cols.items()}
+        if max_target is not None and np.any(cols[TARGET] > max_target):
+            end = int(np.argmax(cols[TARGET] > max_target)) + 1
+            t_sorted = t_sorted[:end]
+            cols = {c: a[:end] for c, a in cols.items()}
         if len(t_sorted) >= 2:
             intervals.append(float(np.median(np.diff(t_sorted))))
         staged.append((source, v, r, t_sorted, cols))

@@ -45,6 +45,7 @@ def markdown(report: Mapping[str, Any]) -> str:
         f"- random-search best validation RMSE {_fmt(report['search']['random']['best_fitness'])} m with "
         f"`{report['search']['random']['best_hyper_parameters']}`",
         f"- wall time {report['timing']['total_s']:.1f} s (budget {report['config']['budget_s']:g} s)",
+        f"- written to `model/`: the pso-lstm of the {report.get('shipped_split', 'paper')} split",
         "",
     ]
     for split in report["splits"]:

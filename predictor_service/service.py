@@ -3,16 +3,22 @@
 It loads an artifact (the packaged default unless ``model_dir`` is given), subscribes to
 ``quav/*/telemetry`` (or ``quav/{v}/telemetry`` for each of ``vehicles``) through a channel, and runs
 event-driven: it waits for a sample, drains everything waiting, adds each sample to its vehicle's
-window, then forecasts every vehicle with a new sample in one batched pass and publishes
-``quav/{v}/forecast`` and, on a level change, ``quav/{v}/alerts``. Malformed samples are counted per
+window, then forecasts every vehicle with a new sample in one batched pass and publishes, on a level
+change, ``quav/{v}/alerts`` (all of the pass's alerts first: they are what a user waits for) and then
+every ``quav/{v}/forecast``. Malformed samples are counted per
 kind, logged once per kind and skipped. A vehicle is served (liveliness token
 ``quav/{v}/alive/predictor``) from its first sample until it has been silent for ``vehicle_timeout_s``.
 The pure logic lives in `predictor_service.alerting`.
+
+Forecasts are the hot path (one per vehicle per sample: 5,000/s for 100 vehicles at 50 Hz), so their
+payload is built by `forecast_payload` without re-validating what the service itself computed; a test
+holds it byte for byte to ``schema.encode(schema.Forecast(...))``, which alerts still go through.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import math
 import threading
@@ -30,6 +36,19 @@ from quav_sitl.zenoh_io import ZenohOptions
 __all__ = ["PredictorConfig", "add_arguments", "main", "run"]
 
 _WAIT_S = 0.05  # how long one wait for a sample lasts before the loop checks its bounds
+_JSON = json.JSONEncoder(separators=(",", ":"), allow_nan=False)  # as `schema.encode`'s
+
+
+def forecast_payload(
+    *, vehicle: int, run_id: int, t_s: float, t_us: int, dt_s: float, horizon_s: float,
+    err_norm_pred_m: tuple[float, ...], model: str,
+) -> bytes:  # fmt: skip
+    """The bytes of ``schema.encode(schema.Forecast(...))`` for values the service made itself (valid by
+    construction: finite floats, ``t_s == t_us / 1e6``); raises ValueError for a non-finite forecast."""
+    return _JSON.encode({
+        "schema": schema.Forecast.SCHEMA, "vehicle": vehicle, "run_id": run_id, "t_s": t_s, "t_us": t_us,
+        "dt_s": dt_s, "horizon_s": horizon_s, "err_norm_pred_m": err_norm_pred_m, "model": model,
+    }).encode("ascii")  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -42,6 +61,7 @@ class PredictorConfig:
     # per-vehicle overrides: {"2": {"warning_m": 0.5, ...}} ([vehicle_thresholds.2] in TOML)
     vehicle_thresholds: dict[str, Any] = field(default_factory=dict)
     consecutive: int = 3
+    clear_consecutive: int = 25  # forecasts in a row below clear_m before an alert clears (0.5 s at 50 Hz)
     vehicle_timeout_s: float = 5.0  # wall time without samples before a vehicle is dropped
     max_runtime_s: float | None = None
     log_level: str = "INFO"
@@ -53,6 +73,8 @@ class PredictorConfig:
                 raise InvalidValue(f"vehicles[{i}]", f"must be 1..255, got {v}")
         if self.consecutive < 1:
             raise InvalidValue("consecutive", f"must be >= 1, got {self.consecutive}")
+        if self.clear_consecutive < 1:
+            raise InvalidValue("clear_consecutive", f"must be >= 1, got {self.clear_consecutive}")
         if not (self.vehicle_timeout_s > 0 and math.isfinite(self.vehicle_timeout_s)):
             raise InvalidValue(
                 "vehicle_timeout_s", f"must be a finite number > 0, got {self.vehicle_timeout_s}"
@@ -118,6 +140,7 @@ class _Outputs:
         self.model = model
         self.by_vehicle: dict[int, tuple[Any, Any, Any]] = {}
         self.dropped = 0
+        self.nonfinite = 0  # forecasts with a NaN or an infinity: not published
 
     def ensure(self, vehicle: int) -> None:
         if vehicle in self.by_vehicle:
@@ -125,7 +148,7 @@ class _Outputs:
         from quav_sitl import zenoh_io
 
         self.by_vehicle[vehicle] = (
-            zenoh_io.declare_publisher(self.session, zenoh_io.forecast_key(vehicle), express=True),
+            zenoh_io.declare_publisher(self.session, zenoh_io.forecast_key(vehicle)),  # batched: 5,000/s
             zenoh_io.declare_publisher(self.session, zenoh_io.alerts_key(vehicle), express=True),
             zenoh_io.declare_liveliness_token(self.session, zenoh_io.alive_key(vehicle, "predictor")),
         )
@@ -134,16 +157,28 @@ class _Outputs:
         for entity in self.by_vehicle.pop(vehicle, ()):
             entity.undeclare()
 
-    def publish(self, result: VehicleForecast, log: logging.Logger) -> None:
-        forecast_pub, alerts_pub, _ = self.by_vehicle[result.vehicle]
-        horizon_s = self.model.horizon * self.model.dt_s
-        forecast = schema.Forecast(
-            vehicle=result.vehicle, run_id=result.run_id, t_s=result.t_s, t_us=result.t_us,
-            dt_s=self.model.dt_s, horizon_s=horizon_s, err_norm_pred_m=result.err_norm_pred_m,
-            model=str(self.model.card.get("name", "")),
-        )  # fmt: skip
-        if not forecast_pub.put(schema.encode(forecast)):
+    def publish_forecast(self, result: VehicleForecast, log: logging.Logger) -> None:
+        forecast_pub, _, _ = self.by_vehicle[result.vehicle]
+        try:
+            payload = forecast_payload(
+                vehicle=result.vehicle, run_id=result.run_id, t_s=result.t_s, t_us=result.t_us,
+                dt_s=self.model.dt_s, horizon_s=self.model.horizon * self.model.dt_s,
+                err_norm_pred_m=result.err_norm_pred_m, model=str(self.model.card.get("name", "")),
+            )  # fmt: skip
+        except ValueError:
+            self.nonfinite += 1
+            if self.nonfinite == 1:
+                log.warning(
+                    "vehicle %d: the model forecast a NaN or infinity (not published; counted)",
+                    result.vehicle,
+                )
+            return
+        if not forecast_pub.put(payload):
             self.dropped += 1
+
+    def publish_alert(self, result: VehicleForecast, log: logging.Logger) -> None:
+        _, alerts_pub, _ = self.by_vehicle[result.vehicle]
+        horizon_s = self.model.horizon * self.model.dt_s
         tr = result.transition
         if tr is None:
             return
@@ -177,13 +212,16 @@ def serve(config: PredictorConfig, *, stop: threading.Event, session: Any, model
         features=tuple(model.features),
         thresholds_for=config.thresholds_for,
         consecutive=config.consecutive,
+        clear_consecutive=config.clear_consecutive,
         vehicles=frozenset(config.vehicles),
     )
     keys = [zenoh_io.telemetry_key(v) for v in config.vehicles] or ["quav/*/telemetry"]
     subscriber = zenoh_io.declare_subscriber_channels(session, keys)
     outputs = _Outputs(session, model)
     rejected: Counter[str] = Counter()
-    forecasts = 0
+    forecasts = passes = 0
+    first_pass_s: float | None = None
+    last_pass_s: float | None = None
     started = time.monotonic()
     log.info(
         "serving %s with model %r (lookback %d, horizon %d x %g s)",
@@ -215,18 +253,28 @@ def serve(config: PredictorConfig, *, stop: threading.Event, session: Any, model
                     if record.vehicle not in outputs.by_vehicle:
                         log.info("serving vehicle %d (run %d)", record.vehicle, record.run_id)
                     outputs.ensure(record.vehicle)
-            for result in forecast_pending(tracker, model):
-                outputs.publish(result, log)
-                forecasts += 1
+            results = forecast_pending(tracker, model)
+            for result in results:
+                outputs.publish_alert(result, log)
+            for result in results:
+                outputs.publish_forecast(result, log)
+            if results:
+                forecasts += len(results)
+                passes += 1
+                last_pass_s = time.monotonic()
+                first_pass_s = first_pass_s or last_pass_s
             for vehicle in tracker.expire(now, config.vehicle_timeout_s):
                 log.info("vehicle %d silent for %g s: dropped", vehicle, config.vehicle_timeout_s)
                 outputs.drop(vehicle)
     finally:
         outputs.close()
         subscriber.undeclare()
+        span_s = 0.0 if first_pass_s is None or last_pass_s is None else last_pass_s - first_pass_s
         log.info(
-            "predictor stopped after %.1f s wall; %d forecasts; malformed samples %s; publish dropped %d",
-            time.monotonic() - started, forecasts, dict(rejected), outputs.dropped,
+            "predictor stopped after %.1f s wall; %d forecasts in %d passes over %.3f s; malformed samples "
+            "%s; subscriber dropped %d; publish dropped %d; non-finite forecasts %d",
+            time.monotonic() - started, forecasts, passes, span_s, dict(rejected),
+            getattr(subscriber, "dropped", 0), outputs.dropped, outputs.nonfinite,
         )  # fmt: skip
     return 0
 
@@ -279,6 +327,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--consecutive", type=int, metavar="N", default=sup,
         help="forecasts in a row above a threshold before alerting (3)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--clear-consecutive", dest="clear_consecutive", type=int, metavar="N", default=sup,
+        help="forecasts in a row below --clear before an alert clears (25)",
     )  # fmt: skip
     parser.add_argument(
         "--vehicle-timeout", dest="vehicle_timeout_s", type=float, metavar="S", default=sup,

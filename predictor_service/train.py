@@ -12,7 +12,8 @@
 4. For each split, every model is trained on the split's whole training part and scored on its
    training and test parts: persistence, the linear AR fit, the default LSTM, the PSO-LSTM (PSO's best
    hyper-parameters) and the random-search LSTM.
-5. Writes ``DIR/model/`` (the PSO-LSTM of the paper split: ``model.safetensors`` + ``card.json``),
+5. Writes ``DIR/model/`` (the PSO-LSTM of the paper split, or of the held-out split with
+   ``ship_split = "held-out"``: ``model.safetensors`` + ``card.json``),
    ``DIR/report.json``, ``DIR/report.md`` and PNG plots.
 
 Time: ``budget_s`` is shared out in advance: 40 % for PSO (also its time budget), a per-candidate
@@ -59,6 +60,15 @@ class TrainConfig:
     feature_sets: tuple[str, ...] = ("err_norm", "err", "err_vel")
     windows_per_epoch: int = 2048
     linear_orders: tuple[int, ...] = (5, 10, 20, 50, 100)
+    max_error_m: float | None = None  # cut a flight after its error first exceeds this (a lost vehicle)
+    # narrower upper bounds for the search (inference cost online); DESIGN.md §8's bounds by default
+    hidden_size_max: int = 64
+    num_layers_max: int = 2
+    lookback_max: int = 100
+    # whose PSO-LSTM is written to DIR/model: "paper" (trained on every flight's first 70 %) or "held-out"
+    # (trained on whole flights: the only one that learns from events at the end of a flight, such as a
+    # runaway cut by max_error_m)
+    ship_split: str = "paper"
     mape_floor_m: float = 0.01
     progress: bool = True
     plots: bool = True
@@ -91,6 +101,17 @@ class TrainConfig:
         for i, order in enumerate(self.linear_orders):
             if not 1 <= order <= 100:
                 raise InvalidValue(f"linear_orders[{i}]", f"must be in [1, 100], got {order}")
+        from predictor_service.model import BOUNDS
+
+        for name in ("hidden_size", "num_layers", "lookback"):
+            low, high = BOUNDS[name]
+            value = getattr(self, f"{name}_max")
+            if not low <= value <= high:
+                raise InvalidValue(f"{name}_max", f"must be in [{low:g}, {high:g}], got {value}")
+        if self.ship_split not in ("paper", "held-out"):
+            raise InvalidValue("ship_split", f"must be 'paper' or 'held-out', got {self.ship_split!r}")
+        if self.max_error_m is not None and not self.max_error_m > 0:
+            raise InvalidValue("max_error_m", f"must be > 0, got {self.max_error_m}")
         if self.mape_floor_m < 0:
             raise InvalidValue("mape_floor_m", f"must be >= 0, got {self.mape_floor_m}")
 
@@ -151,7 +172,7 @@ def _pipeline(config: TrainConfig, log: logging.Logger) -> int:
     start = clock()
     out = Path(config.out)
     files = data.dataset_files(config.data)
-    flights, dt_s = data.load_flights(files)
+    flights, dt_s = data.load_flights(files, max_target=config.max_error_m)
     horizon = max(1, round(config.horizon_s / dt_s))
     available = set(flights[0].columns)
     feature_sets = tuple(fs for fs in config.feature_sets if set(data.FEATURE_SETS[fs]) <= available)
@@ -171,11 +192,14 @@ def _pipeline(config: TrainConfig, log: logging.Logger) -> int:
     paper = data.paper_split(flights, train_fraction=config.train_fraction)
     holdout = data.holdout_split(flights, holdout_fraction=config.holdout_fraction, rng=rng)
     splits = [paper] if holdout is None else [paper, holdout]
+    if config.ship_split == "held-out" and holdout is None:
+        raise ValueError("ship_split = 'held-out' needs two or more flights")
     held_keys = set() if holdout is None else {s.key for s in holdout.test}
     search_train = [s for s in paper.train if s.key not in held_keys]
 
     _check_lengths(splits, search_train, horizon=horizon, validation_fraction=config.validation_fraction)
     base = HyperParams(windows_per_epoch=config.windows_per_epoch)
+    space, search_base = _search_space(config, feature_sets, base)
     search_share = 0.4 * config.budget_s
     candidate_limit = search_share / (config.particles * config.iterations)
     final_limit = 1.5 * candidate_limit
@@ -191,7 +215,8 @@ def _pipeline(config: TrainConfig, log: logging.Logger) -> int:
             options=options,
             candidates=candidates,
             feature_sets=feature_sets,
-            base=base,
+            base=search_base,
+            space=space,
             seed=config.seed,
             validation_fraction=config.validation_fraction,
             candidate_time_limit_s=candidate_limit,
@@ -238,8 +263,8 @@ def _pipeline(config: TrainConfig, log: logging.Logger) -> int:
             )  # fmt: skip
             if split is paper:
                 plot_models.update({(model.name, part): fc for part, fc in forecasts.items()})
-                if model.name == "pso-lstm":
-                    shipped = model
+            if split.name == config.ship_split and model.name == "pso-lstm":
+                shipped = model
         split_reports.append(
             {"name": split.name, "description": split.description, "mase_scale": scale, "models": rows}
         )
@@ -251,6 +276,7 @@ def _pipeline(config: TrainConfig, log: logging.Logger) -> int:
         "flights": len(flights),
         "samples": samples,
         "dt_s": dt_s,
+        "max_error_m": config.max_error_m,
     }
 
     report = {
@@ -261,6 +287,7 @@ def _pipeline(config: TrainConfig, log: logging.Logger) -> int:
         "horizon_s": horizon * dt_s,
         "mape_floor_m": config.mape_floor_m,
         "feature_sets": list(feature_sets),
+        "shipped_split": config.ship_split,
         "search": {
             "pso": _search_summary(pso_result, pso.best),
             "random": _search_summary(rand_result, rand.best),
@@ -278,7 +305,8 @@ def _pipeline(config: TrainConfig, log: logging.Logger) -> int:
         card_metrics[s["name"]] = {k: v for k, v in test.items() if k != "rmse_by_step"}
     save_artifact(
         out / "model", shipped.result.net, hyper_params=shipped.hyper_params, horizon=horizon, dt_s=dt_s,
-        name="pso-lstm", dataset=dataset, metrics=_json_safe({"test": card_metrics}),
+        name="pso-lstm", dataset={**dataset, "trained_on": f"the {config.ship_split} split's training part"},
+        metrics=_json_safe({"test": card_metrics}),
     )  # fmt: skip
     if config.plots:
         _plots(out, paper, flights[0], plot_models, horizon, dt_s, report)
@@ -294,6 +322,22 @@ def _pipeline(config: TrainConfig, log: logging.Logger) -> int:
         report["timing"]["total_s"],
     )
     return 0
+
+
+def _search_space(config: TrainConfig, feature_sets: tuple[str, ...], base: Any) -> tuple[tuple, Any]:
+    """The searched dimensions with the config's upper bounds; a dimension narrowed to one value is fixed
+    in the returned base hyper-parameters instead."""
+    from predictor_service.baselines import default_space
+
+    space = []
+    fixed: dict[str, int] = {}
+    for dim in default_space(feature_sets):
+        high = getattr(config, f"{dim.name}_max", dim.high)
+        if high <= dim.low:
+            fixed[dim.name] = int(dim.low)
+            continue
+        space.append(dataclasses.replace(dim, high=high))
+    return tuple(space), dataclasses.replace(base, **fixed)
 
 
 def _score(

@@ -23,7 +23,12 @@ HP = HyperParams(hidden_size=8, num_layers=2, lookback=12, epochs=2, windows_per
 def trained() -> tuple:
     rng = np.random.default_rng(0)
     y = np.abs(np.sin(np.arange(300) * 0.05)) + rng.normal(0, 0.01, 300)
-    cols = {"err_norm_m": y, "err_enu_m_0": y * 0.6, "err_enu_m_1": y * 0.8, "err_enu_m_2": rng.normal(0, 0.01, 300)}
+    cols = {
+        "err_norm_m": y,
+        "err_enu_m_0": y * 0.6,
+        "err_enu_m_1": y * 0.8,
+        "err_enu_m_2": rng.normal(0, 0.01, 300),
+    }
     windows = WindowSet.build([Series((1, 1, 0), cols)], features=HP.feature_columns, lookback=12, horizon=6)
     return train_lstm(windows, HP, seed=0), windows
 
@@ -87,7 +92,10 @@ def test_card_not_json(artifact: Path) -> None:
     (artifact / "card.json").write_text("{ nope")
     with pytest.raises(ArtifactError) as info:
         load_artifact(artifact)
-    assert str(info.value) == f"{artifact / 'card.json'}: not valid JSON (Expecting property name enclosed in double quotes at line 1)"
+    assert (
+        str(info.value)
+        == f"{artifact / 'card.json'}: not valid JSON (Expecting property name enclosed in double quotes at line 1)"
+    )
 
 
 @pytest.mark.parametrize(
@@ -95,12 +103,24 @@ def test_card_not_json(artifact: Path) -> None:
     [
         (lambda c: c.__setitem__("format", "other/9"), "format is 'other/9', expected 'quav.predictor/1'"),
         (lambda c: c.pop("horizon"), "missing key 'horizon'"),
-        (lambda c: c["hyper_parameters"].__setitem__("lookback", 500), "hyper_parameters: lookback must be in [10, 100], got 500"),
-        (lambda c: c["hyper_parameters"].__setitem__("dropout", 0.1), "hyper_parameters: unknown key 'dropout'"),
-        (lambda c: c.__setitem__("features", ["err_norm_m"]), "features ['err_norm_m'] are not the hyper-parameters' set 'err'"),
+        (
+            lambda c: c["hyper_parameters"].__setitem__("lookback", 500),
+            "hyper_parameters: lookback must be in [10, 100], got 500",
+        ),
+        (
+            lambda c: c["hyper_parameters"].__setitem__("dropout", 0.1),
+            "hyper_parameters: unknown key 'dropout'",
+        ),
+        (
+            lambda c: c.__setitem__("features", ["err_norm_m"]),
+            "features ['err_norm_m'] are not the hyper-parameters' set 'err'",
+        ),
         (lambda c: c.__setitem__("horizon", 0), "horizon must be an integer >= 1, got 0"),
         (lambda c: c.__setitem__("dt_s", -1), "dt_s must be a number > 0, got -1"),
-        (lambda c: c["normalisation"].__setitem__("target_scale", 9.0), "normalisation differs from the weights' buffers"),
+        (
+            lambda c: c["normalisation"].__setitem__("target_scale", 9.0),
+            "normalisation differs from the weights' buffers",
+        ),
     ],
 )
 def test_bad_card(artifact: Path, edit, message: str) -> None:
@@ -117,7 +137,10 @@ def test_corrupted_weights(artifact: Path) -> None:
     weights.write_bytes(bytes(raw))
     with pytest.raises(ArtifactError) as info:
         load_artifact(artifact)
-    assert str(info.value) == f"{weights}: sha256 differs from the card's (the weights are corrupted or belong to another card)"
+    assert (
+        str(info.value)
+        == f"{weights}: sha256 differs from the card's (the weights are corrupted or belong to another card)"
+    )
 
 
 def test_truncated_weights_with_a_matching_hash(artifact: Path) -> None:
@@ -137,11 +160,20 @@ def test_missing_weights(artifact: Path) -> None:
 
 
 def test_weights_of_another_model(artifact: Path, tmp_path: Path, trained: tuple) -> None:
-    other_hp = HyperParams(hidden_size=16, num_layers=2, lookback=12, epochs=1, windows_per_epoch=32, features="err")
+    other_hp = HyperParams(
+        hidden_size=16, num_layers=2, lookback=12, epochs=1, windows_per_epoch=32, features="err"
+    )
     _, windows = trained
     other = train_lstm(windows, other_hp, seed=0)
     save_artifact(
-        tmp_path / "other", other.net, hyper_params=other_hp, horizon=6, dt_s=0.02, name="x", dataset={}, metrics={}
+        tmp_path / "other",
+        other.net,
+        hyper_params=other_hp,
+        horizon=6,
+        dt_s=0.02,
+        name="x",
+        dataset={},
+        metrics={},
     )
     shutil.copy(tmp_path / "other" / "model.safetensors", artifact / "model.safetensors")
     _match_weights_hash(artifact)
@@ -150,9 +182,13 @@ def test_weights_of_another_model(artifact: Path, tmp_path: Path, trained: tuple
     assert str(info.value) == (
         f"{artifact / 'model.safetensors'}: tensor 'lstm.weight_ih_l0' has shape (64, 4), the card's model needs (32, 4)"
     )
-    one_layer = HyperParams(hidden_size=8, num_layers=1, lookback=12, epochs=1, windows_per_epoch=32, features="err")
+    one_layer = HyperParams(
+        hidden_size=8, num_layers=1, lookback=12, epochs=1, windows_per_epoch=32, features="err"
+    )
     net = train_lstm(windows, one_layer, seed=0).net
-    save_artifact(tmp_path / "one", net, hyper_params=one_layer, horizon=6, dt_s=0.02, name="x", dataset={}, metrics={})
+    save_artifact(
+        tmp_path / "one", net, hyper_params=one_layer, horizon=6, dt_s=0.02, name="x", dataset={}, metrics={}
+    )
     shutil.copy(tmp_path / "one" / "model.safetensors", artifact / "model.safetensors")
     _match_weights_hash(artifact)
     with pytest.raises(ArtifactError) as info:
@@ -173,9 +209,9 @@ def test_the_default_model_ships_small_and_forecasts_out_of_the_box() -> None:
     size = sum(p.stat().st_size for p in folder.iterdir())
     assert size < 1_000_000
     predictor = Predictor.load_default()
-    assert (predictor.horizon, predictor.dt_s) == (50, 0.02)  # 1 s at 50 Hz
+    assert (predictor.horizon, predictor.dt_s) == (75, 0.02)  # 1.5 s at 50 Hz (models/default/README.md)
     windows = np.zeros((3, predictor.lookback, len(predictor.features)), dtype=np.float32)
     windows[:, :, 0] = 0.05  # a steady 5 cm error
     out = predictor.forecast(windows)
-    assert out.shape == (3, 50) and np.all(np.isfinite(out))
+    assert out.shape == (3, 75) and np.all(np.isfinite(out))
     assert np.allclose(out[0], out[1])  # batched: the same window gives the same forecast

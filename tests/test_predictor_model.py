@@ -22,7 +22,9 @@ def test_a_tiny_lstm_overfits_a_tiny_series_within_seconds() -> None:
     t = np.arange(300) * 0.02
     y = 0.5 + 0.3 * np.sin(2 * np.pi * 0.8 * t) * np.exp(-0.2 * t)
     windows = WindowSet.build([_series(y)], features=("err_norm_m",), lookback=20, horizon=5)
-    hp = HyperParams(hidden_size=16, lookback=20, learning_rate=1e-2, epochs=20, windows_per_epoch=256, batch_size=32)
+    hp = HyperParams(
+        hidden_size=16, lookback=20, learning_rate=1e-2, epochs=20, windows_per_epoch=256, batch_size=32
+    )
     start = time.monotonic()
     result = train_lstm(windows, hp, seed=0)
     elapsed = time.monotonic() - start
@@ -44,7 +46,9 @@ def test_training_is_reproducible_with_the_seed() -> None:
 def test_normalisation_comes_from_the_training_windows_only() -> None:
     y_train = np.linspace(0.0, 1.0, 200)
     windows = WindowSet.build([_series(y_train)], features=("err_norm_m",), lookback=10, horizon=3)
-    result = train_lstm(windows, HyperParams(hidden_size=8, lookback=10, epochs=1, windows_per_epoch=32), seed=0)
+    result = train_lstm(
+        windows, HyperParams(hidden_size=8, lookback=10, epochs=1, windows_per_epoch=32), seed=0
+    )
     assert float(result.net.feature_mean[0]) == pytest.approx(y_train.mean(), rel=1e-5)
     assert float(result.net.feature_std[0]) == pytest.approx(y_train.std(), rel=1e-4)
     assert float(result.net.target_scale) == pytest.approx(y_train.std(), rel=1e-5)
@@ -61,7 +65,9 @@ def test_the_head_forecasts_last_value_plus_a_change() -> None:
 
 
 def test_time_limit_on_the_callers_clock_truncates() -> None:
-    windows = WindowSet.build([_series(np.sin(np.arange(300) * 0.1))], features=("err_norm_m",), lookback=10, horizon=2)
+    windows = WindowSet.build(
+        [_series(np.sin(np.arange(300) * 0.1))], features=("err_norm_m",), lookback=10, horizon=2
+    )
     now = [0.0]
 
     def clock() -> float:
@@ -81,7 +87,10 @@ def test_time_limit_on_the_callers_clock_truncates() -> None:
         ({"lookback": 9}, "lookback must be in [10, 100], got 9"),
         ({"lookback": 20.0}, "lookback must be an integer, got 20.0"),
         ({"learning_rate": 1.0}, "learning_rate must be in [0.0001, 0.03], got 1.0"),
-        ({"features": "gps"}, "features must be one of err_norm, err, err_vel, err_mass, got 'gps'"),
+        (
+            {"features": "gps"},
+            "features must be one of err_norm, err, err_vel, err_mass, err_adaptive, err_tilt, err_tilt_smc, got 'gps'",
+        ),
     ],
 )
 def test_hyper_parameter_bounds(kwargs: dict, message: str) -> None:

@@ -40,7 +40,10 @@ def test_command_line_builds_the_config(tmp_path: Path) -> None:
     [
         ([], "command line: key 'data': give at least one recording (--data FILE)"),
         (["--data", "x", "--particles", "0"], "command line: key 'particles': must be >= 1, got 0"),
-        (["--data", "x", "--set", "feature_sets=['gps']"], "command line: key 'feature_sets[0]': must be one of err_norm, err, err_vel, err_mass, got 'gps'"),
+        (
+            ["--data", "x", "--set", "feature_sets=['gps']"],
+            "command line: key 'feature_sets[0]': must be one of err_norm, err, err_vel, err_mass, err_adaptive, err_tilt, err_tilt_smc, got 'gps'",
+        ),
     ],
 )
 def test_bad_config_messages(argv: list[str], message: str) -> None:
@@ -50,7 +53,9 @@ def test_bad_config_messages(argv: list[str], message: str) -> None:
 
 
 def test_bad_data_is_a_clean_failure(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    config = train.TrainConfig(data=(str(tmp_path / "missing.csv"),), out=str(tmp_path / "out"), progress=False)
+    config = train.TrainConfig(
+        data=(str(tmp_path / "missing.csv"),), out=str(tmp_path / "out"), progress=False
+    )
     assert train.main(config) == 1
     assert f"{tmp_path / 'missing.csv'}: no such file or directory" in capsys.readouterr().err
 

@@ -235,3 +235,16 @@ def test_second_plant_on_a_taken_port_fails_cleanly() -> None:
         )  # fmt: skip
     assert run.returncode == 1
     assert f"cannot listen on tcp 127.0.0.1:{port}: Address already in use" in run.stderr
+
+
+def test_a_runaway_vehicle_faster_than_hil_gps_can_say_is_encoded_saturated() -> None:
+    """HIL_GPS velocities are int16 cm/s: 400 m/s saturates at 327.67 m/s instead of failing to encode."""
+    from quav_sitl.physics.sensors import GpsSample
+    from quav_sitl.sitl import codec
+
+    fast = GpsSample(
+        t_us=1_000_000, lat_deg_e7=473977420, lon_deg_e7=85455940, alt_mm=490_000,
+        vel_ned_cm_s=(40000, -40000, 40000), ground_speed_cm_s=70000, cog_cdeg=31500, eph_cm=30, epv_cm=40,
+    )  # fmt: skip
+    msg = codec.Parser.create().feed(codec.encode_gps(codec.endpoint("plant"), fast))[0]
+    assert (msg.vn, msg.ve, msg.vd, msg.vel) == (32767, -32768, 32767, 65534)

@@ -75,10 +75,13 @@ def encode_sensor(
 
 
 def encode_gps(mav: mavlink.MAVLink, gps: GpsSample) -> bytes:
-    vn, ve, vd = gps.vel_ned_cm_s
+    # HIL_GPS velocities are int16 cm/s (uint16 for the ground speed, 65535 = unknown): a vehicle faster
+    # than 327 m/s (a runaway flight) saturates them instead of failing to encode
+    vn, ve, vd = (_clamp_int(v, -32768, 32767) for v in gps.vel_ned_cm_s)
+    speed = _clamp_int(gps.ground_speed_cm_s, 0, 65534)
     msg = mav.hil_gps_encode(
         gps.t_us, gps.fix_type, gps.lat_deg_e7, gps.lon_deg_e7, gps.alt_mm, gps.eph_cm, gps.epv_cm,
-        gps.ground_speed_cm_s, vn, ve, vd, gps.cog_cdeg, gps.satellites_visible, 0, 0,
+        speed, vn, ve, vd, gps.cog_cdeg, gps.satellites_visible, 0, 0,
     )  # fmt: skip
     return msg.pack(mav)
 
