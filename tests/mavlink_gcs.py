@@ -34,6 +34,7 @@ class Gcs:
         self.inbox: collections.deque[Any] = collections.deque(maxlen=5000)  # not yet consumed by a wait
         self._next_heartbeat = 0.0
         self.send_heartbeats = True  # False: the ground station goes silent (a link-loss test)
+        self.last_heartbeat_s: float | None = None  # when the last HEARTBEAT went out (monotonic)
 
     @property
     def url(self) -> str:
@@ -54,6 +55,7 @@ class Gcs:
                     mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3
                 )
             )
+            self.last_heartbeat_s = time.monotonic()
 
     def poll(self) -> list[Any]:
         now = time.monotonic()

@@ -292,9 +292,10 @@ def test_ground_station_link_loss_while_flying_returns_to_launch_and_lands(stack
     assert ack.result == mavlink.MAV_RESULT_ACCEPTED
     gcs.wait("LOCAL_POSITION_NED", lambda m: m.z < -1.9, timeout_s=30)
     gcs.send_heartbeats = False
-    silent = time.monotonic()
     text = gcs.wait("STATUSTEXT", lambda m: "link lost" in m.text, timeout_s=15)
-    assert time.monotonic() - silent >= 4.5 and text.severity == mavlink.MAV_SEVERITY_CRITICAL
+    assert gcs.last_heartbeat_s is not None
+    assert time.monotonic() - gcs.last_heartbeat_s >= 4.9  # COM_DL_LOSS_T after the last heartbeat
+    assert text.severity == mavlink.MAV_SEVERITY_CRITICAL
     gcs.wait("HEARTBEAT", lambda m: _mode(m) == "AUTO.RTL", timeout_s=5)
     down = gcs.wait("HEARTBEAT", lambda m: not m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED, timeout_s=60)
     assert _mode(down) == "AUTO.RTL"
