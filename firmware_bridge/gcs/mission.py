@@ -49,7 +49,7 @@ from __future__ import annotations
 
 import collections
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -193,22 +193,8 @@ class MissionItem:
     ) -> mavlink.MAVLink_mission_item_int_message:
         """This item as a MISSION_ITEM_INT for a download (x, y in degE7; 0, 0 without a position)."""
         x, y = (round(self.lat_deg * DEG_E7), round(self.lon_deg * DEG_E7)) if self.has_position else (0, 0)
-        return mavlink.MAVLink_mission_item_int_message(
-            target_system,
-            target_component,
-            self.seq,
-            _INT_FRAME[self.frame],
-            self.command,
-            0,
-            int(self.autocontinue),
-            self.param1,
-            self.param2,
-            self.param3,
-            self.param4,
-            x,
-            y,
-            self.alt_m,
-            MISSION,
+        return self._message(
+            mavlink.MAVLink_mission_item_int_message, _INT_FRAME, target_system, target_component, x, y
         )
 
     def to_legacy_message(
@@ -216,23 +202,18 @@ class MissionItem:
     ) -> mavlink.MAVLink_mission_item_message:
         """This item as a legacy MISSION_ITEM (x, y in float degrees), the answer to MISSION_REQUEST."""
         x, y = (self.lat_deg, self.lon_deg) if self.has_position else (0.0, 0.0)
-        return mavlink.MAVLink_mission_item_message(
-            target_system,
-            target_component,
-            self.seq,
-            _FLOAT_FRAME[self.frame],
-            self.command,
-            0,
-            int(self.autocontinue),
-            self.param1,
-            self.param2,
-            self.param3,
-            self.param4,
-            x,
-            y,
-            self.alt_m,
-            MISSION,
+        return self._message(
+            mavlink.MAVLink_mission_item_message, _FLOAT_FRAME, target_system, target_component, x, y
         )
+
+    def _message(
+        self, cls: Any, frames: Mapping[int, int], target_system: int, target_component: int, x: Any, y: Any
+    ) -> Any:
+        return cls(
+            target_system, target_component, self.seq, frames[self.frame], self.command, 0,
+            int(self.autocontinue), self.param1, self.param2, self.param3, self.param4, x, y, self.alt_m,
+            MISSION,
+        )  # fmt: skip
 
 
 Partner = tuple[int, int]  # (sysid, compid) of the ground station
