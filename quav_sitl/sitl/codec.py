@@ -4,9 +4,11 @@ Plant → controller: HIL_SENSOR (#107, FRD, every tick), HIL_GPS (#113), HIL_ST
 truth, NED/FRD), ODOMETRY (#331, float truth, on request), NAMED_VALUE_INT ``RUN_ID``, COMMAND_ACK.
 Controller → plant: HEARTBEAT, HIL_ACTUATOR_CONTROLS (#93), COMMAND_LONG SET_MESSAGE_INTERVAL.
 
-Everything goes through pymavlink's generated classes (never hand-packed). The same `encode_*` and
-`Parser` serve the TCP link and the in-process loopback link, so both deliver the same float32-rounded
-values to the controller (DESIGN.md §5: an in-process run equals a SITL run bit for bit).
+Everything goes through pymavlink's generated classes (never hand-packed): their struct layouts, CRC
+extras and constructors. Only the MAVLink 2 framing of the hot messages is done here, for speed, and
+tests hold it bit for bit to pymavlink's own (`_frame`, `Parser`). The same `encode_*` and `Parser`
+serve the TCP link and the in-process loopback link, so both deliver the same float32-rounded values
+to the controller (DESIGN.md §5: an in-process run equals a SITL run bit for bit).
 
 Frames: the plant's samples arrive in FRD/NED already (`ImuSample`, `GpsSample`); truth is converted from
 ENU/FLU here with `quav_sitl.frames`, the one conversions module.
@@ -15,10 +17,12 @@ ENU/FLU here with `quav_sitl.frames`, the one conversions module.
 from __future__ import annotations
 
 import math
+import struct
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
+from fastcrc.crc16 import mcrf4xx as _mcrf4xx
 from pymavlink.dialects.v20 import common as mavlink
 
 from quav_sitl import frames
@@ -59,7 +63,8 @@ def encode_sensor(
     mav: mavlink.MAVLink, imu: ImuSample, *, reset: bool = False, fields: int = FIELDS_ALL
 ) -> bytes:
     a, g, m = imu.accel_frd_mps2, imu.gyro_frd_rad_s, imu.mag_frd_gauss
-    msg = mav.hil_sensor_encode(
+    return _frame(
+        mav, mavlink.MAVLink_hil_sensor_message,
         imu.t_us,
         a[0], a[1], a[2],
         g[0], g[1], g[2],
@@ -71,7 +76,6 @@ def encode_sensor(
         fields | (FIELDS_RESET if reset else 0),
         0,
     )  # fmt: skip
-    return msg.pack(mav)
 
 
 def encode_gps(mav: mavlink.MAVLink, gps: GpsSample) -> bytes:
@@ -79,11 +83,11 @@ def encode_gps(mav: mavlink.MAVLink, gps: GpsSample) -> bytes:
     # than 327 m/s (a runaway flight) saturates them instead of failing to encode
     vn, ve, vd = (_clamp_int(v, -32768, 32767) for v in gps.vel_ned_cm_s)
     speed = _clamp_int(gps.ground_speed_cm_s, 0, 65534)
-    msg = mav.hil_gps_encode(
+    return _frame(
+        mav, mavlink.MAVLink_hil_gps_message,
         gps.t_us, gps.fix_type, gps.lat_deg_e7, gps.lon_deg_e7, gps.alt_mm, gps.eph_cm, gps.epv_cm,
         speed, vn, ve, vd, gps.cog_cdeg, gps.satellites_visible, 0, 0,
     )  # fmt: skip
-    return msg.pack(mav)
 
 
 def _clamp_int(value: float, lo: int, hi: int) -> int:
@@ -104,14 +108,14 @@ def encode_state_quaternion(
     mg = 1000.0 / gravity_mps2
     speed = math.sqrt(vn * vn + ve * ve + vd * vd) * 100.0
     i16 = (-32768, 32767)
-    msg = mav.hil_state_quaternion_encode(
+    return _frame(
+        mav, mavlink.MAVLink_hil_state_quaternion_message,
         truth.t_us, list(q), p, q_, r,
         round(geo.lat_deg * 1e7), round(geo.lon_deg * 1e7), round(geo.alt_m * 1000.0),
         _clamp_int(vn * 100, *i16), _clamp_int(ve * 100, *i16), _clamp_int(vd * 100, *i16),
         _clamp_int(speed, 0, 65535), _clamp_int(speed, 0, 65535),
         _clamp_int(fx * mg, *i16), _clamp_int(fy * mg, *i16), _clamp_int(fz * mg, *i16),
     )  # fmt: skip
-    return msg.pack(mav)
 
 
 _UNKNOWN_COVARIANCE = [math.nan] + [0.0] * 20
@@ -144,7 +148,7 @@ def encode_command_ack(mav: mavlink.MAVLink, command: int, result: int) -> bytes
 def encode_actuators(mav: mavlink.MAVLink, t_us: int, controls: tuple[float, ...], *, armed: bool) -> bytes:
     padded = list(controls) + [0.0] * (16 - len(controls))
     mode = MODE_ARMED if armed else MODE_DISARMED
-    return mav.hil_actuator_controls_encode(t_us, padded, mode, FLAG_LOCKSTEP).pack(mav)
+    return _frame(mav, mavlink.MAVLink_hil_actuator_controls_message, t_us, padded, mode, FLAG_LOCKSTEP)
 
 
 def encode_heartbeat(mav: mavlink.MAVLink) -> bytes:
@@ -165,6 +169,56 @@ def encode_message_interval(
     return msg.pack(mav)
 
 
+# ------------------------------------------------------------------------------ framing (the hot messages)
+
+
+_FRAME_HEADER = struct.Struct("<BBBBBBBHB")  # MAVLink 2: magic, len, incompat, compat, seq, sys, comp, id
+
+
+def _frame(mav: mavlink.MAVLink, msgtype: Any, *values: Any) -> bytes:
+    """The frame ``msgtype(*values).pack(mav)`` gives, bit for bit, at a quarter of the cost.
+
+    The lockstep link sends two of these a tick; pymavlink's object-and-pack path costs ~12 µs each.
+    The payload is the generated class's own ``unpacker``; values are in the declared order (the
+    ``*_encode`` argument order, arrays as sequences). Signing falls back to pymavlink. Like
+    ``msg.pack(mav)``, it leaves ``mav.seq`` alone (only ``mav.send`` advances it).
+    tests/test_sitl_codec.py holds the bytes equal to pymavlink's.
+    """
+    if mav.signing.sign_outgoing:
+        return msgtype(*values).pack(mav)
+    wire = _WIRE_ORDER.get(msgtype)
+    if wire is None:
+        wire = _WIRE_ORDER[msgtype] = _wire_order(msgtype)
+    if wire:
+        flat: list[Any] = []
+        for index, is_array in wire:
+            if is_array:
+                flat.extend(values[index])
+            else:
+                flat.append(values[index])
+        values = tuple(flat)
+    payload = msgtype.unpacker.pack(*values).rstrip(b"\0") or b"\0"  # MAVLink 2 strips trailing zeros
+    msg_id = msgtype.id
+    head = _FRAME_HEADER.pack(
+        _V2_MAGIC, len(payload), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, msg_id & 0xFFFF, msg_id >> 16
+    )
+    body = head + payload
+    return body + _mcrf4xx(body[1:] + bytes((msgtype.crc_extra,)), 0xFFFF).to_bytes(2, "little")
+
+
+_WIRE_ORDER: dict[Any, tuple[tuple[int, bool], ...]] = {}
+
+
+def _wire_order(msgtype: Any) -> tuple[tuple[int, bool], ...]:
+    """(declared index, is an array) per wire field; empty if the orders agree and nothing is an array."""
+    if "s" in msgtype.unpacker.format:
+        raise ValueError(f"{msgtype.msgname} has a string field: encode it through pymavlink")
+    declared = msgtype.fieldnames
+    names, lengths = msgtype.ordered_fieldnames, msgtype.array_lengths
+    wire = tuple((declared.index(name), length > 0) for name, length in zip(names, lengths, strict=True))
+    return () if wire == tuple((i, False) for i in range(len(declared))) else wire
+
+
 # ------------------------------------------------------------------------------ parsing
 
 
@@ -174,10 +228,18 @@ class Parser:
 
     `feed(data)` returns the good messages in order. `rejected` counts what was dropped by kind
     (``bad_data`` for garbage and CRC failures, ``unknown`` for message ids outside the dialect).
+
+    Speed: pymavlink's byte-at-a-time framer costs about 21 µs a message here, a quarter of the
+    loopback's tick. Well-formed unsigned MAVLink 2 frames of a known id therefore take a lean path
+    (`_decode_frame`): one slice, the CRC through fastcrc, and the generated class's own unpacker and
+    constructor. Everything else — garbage, v1 frames, signed frames, bad CRCs, unknown ids, and any
+    stream pymavlink is part-way through — goes to pymavlink from that byte on, so the messages and the
+    rejection counts are exactly pymavlink's (tests/test_sitl_codec.py holds the two equal).
     """
 
     mav: mavlink.MAVLink
     rejected: Counter[str]
+    pending: bytearray = field(default_factory=bytearray)
 
     @classmethod
     def create(cls, *, rejected: Counter[str] | None = None) -> Parser:
@@ -187,7 +249,31 @@ class Parser:
         return cls(mav=mav, rejected=Counter() if rejected is None else rejected)
 
     def feed(self, data: bytes) -> list[Any]:
-        good = []
+        good: list[Any] = []
+        if self.mav.buf_len():  # pymavlink holds part of a frame: it keeps the stream until it is idle
+            return self._slow(data, good)
+        buf = self.pending + data if self.pending else data
+        self.pending = bytearray()
+        end, i = len(buf), 0
+        while i < end:
+            if buf[i] != _V2_MAGIC or i + _V2_HEADER_LEN > end:
+                break
+            frame_len = buf[i + 1] + _V2_HEADER_LEN + _CRC_LEN
+            if buf[i + 2] != 0:  # signed or unknown incompatibility flags: pymavlink's call
+                break
+            if i + frame_len > end:
+                self.pending = bytearray(buf[i:])  # a frame split across reads
+                return good
+            msg = _decode_frame(bytes(buf[i : i + frame_len]))
+            if msg is None:
+                break
+            good.append(msg)
+            i += frame_len
+        if i < end:
+            self._slow(buf[i:], good)
+        return good
+
+    def _slow(self, data: bytes | bytearray, good: list[Any]) -> list[Any]:
         try:
             messages = self.mav.parse_buffer(data) or []
         except Exception:  # pymavlink raises on some malformed frames even when robust
@@ -201,6 +287,57 @@ class Parser:
             else:
                 good.append(msg)
         return good
+
+
+_V2_MAGIC = mavlink.PROTOCOL_MARKER_V2
+_V2_HEADER_LEN = mavlink.HEADER_LEN_V2
+_CRC_LEN = 2
+
+
+_Layout = tuple[Any, int, tuple[tuple[int, int], ...] | None]
+_LAYOUTS: dict[int, _Layout | None] = {}
+
+
+def _decode_frame(frame: bytes) -> Any:
+    """One well-formed, unsigned MAVLink 2 frame → the pymavlink message it encodes, or None.
+
+    The payload layout comes from the generated class (its ``unpacker``, ``orders``, ``lengths`` and
+    ``crc_extra``), read as pymavlink's own `MAVLink.decode` reads it. None means "not for the lean
+    path" (unknown id, bad CRC, a string field): the frame goes to pymavlink, which decodes or rejects it.
+    """
+    msg_id = frame[7] | frame[8] << 8 | frame[9] << 16
+    layout = _LAYOUTS.get(msg_id, False)
+    if layout is False:
+        layout = _LAYOUTS[msg_id] = _layout(msg_id)
+    if layout is None:
+        return None
+    msgtype, size, fields = layout
+    crc = frame[-2] | frame[-1] << 8
+    if _mcrf4xx(frame[1:-2] + bytes((msgtype.crc_extra,)), 0xFFFF) != crc:
+        return None
+    payload = frame[_V2_HEADER_LEN:-2]
+    if len(payload) < size:
+        payload += bytes(size - len(payload))  # MAVLink 2 strips trailing zeros
+    t = msgtype.unpacker.unpack(payload[:size])
+    if fields is None:  # no arrays, wire order = declared order (HIL_SENSOR, HIL_GPS)
+        msg = msgtype(*t)
+    else:
+        msg = msgtype(*[t[tip] if n == 1 else list(t[tip : tip + n]) for tip, n in fields])
+    msg._msgbuf = bytearray(frame)
+    msg._payload = frame[6:-2]
+    msg._crc = crc
+    msg._header = mavlink.MAVLink_header(msg_id, 0, frame[3], frame[1], frame[4], frame[5], frame[6])
+    return msg
+
+
+def _layout(msg_id: int) -> _Layout | None:
+    msgtype = mavlink.mavlink_map.get(msg_id)
+    if msgtype is None or "s" in msgtype.unpacker.format:  # strings: their NUL handling stays pymavlink's
+        return None
+    lengths = msgtype.lengths
+    fields = tuple((sum(lengths[:order]), lengths[order]) for order in msgtype.orders)
+    in_order = fields == tuple((i, 1) for i in range(len(fields)))
+    return msgtype, msgtype.unpacker.size, None if in_order else fields
 
 
 # ------------------------------------------------------------------------------ decoding (controller)
