@@ -11,14 +11,14 @@ kind, logged once per kind and skipped. A vehicle is served (liveliness token
 The pure logic lives in `predictor_service.alerting`.
 
 Forecasts are the hot path (one per vehicle per sample: 5,000/s for 100 vehicles at 50 Hz), so their
-payload is built by `forecast_payload` without re-validating what the service itself computed; a test
-holds it byte for byte to ``schema.encode(schema.Forecast(...))``, which alerts still go through.
+payload is built by `forecast_payload` (orjson) without re-validating what the service itself computed;
+a test holds it to ``schema.encode(schema.Forecast(...))`` value for value and decodes it with
+`schema.decode`. Alerts (rare) go through `schema.encode`.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import math
 import threading
@@ -26,6 +26,8 @@ import time
 from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any
+
+import orjson
 
 from predictor_service.alerting import Thresholds, VehicleForecast, VehicleTracker, forecast_pending
 from quav_sitl import schema
@@ -36,19 +38,24 @@ from quav_sitl.zenoh_io import ZenohOptions
 __all__ = ["PredictorConfig", "add_arguments", "main", "run"]
 
 _WAIT_S = 0.05  # how long one wait for a sample lasts before the loop checks its bounds
-_JSON = json.JSONEncoder(separators=(",", ":"), allow_nan=False)  # as `schema.encode`'s
 
 
 def forecast_payload(
     *, vehicle: int, run_id: int, t_s: float, t_us: int, dt_s: float, horizon_s: float,
     err_norm_pred_m: tuple[float, ...], model: str,
 ) -> bytes:  # fmt: skip
-    """The bytes of ``schema.encode(schema.Forecast(...))`` for values the service made itself (valid by
-    construction: finite floats, ``t_s == t_us / 1e6``); raises ValueError for a non-finite forecast."""
-    return _JSON.encode({
+    """The payload of ``schema.Forecast(...)`` for values the service made itself (valid by construction:
+    finite floats, ``t_s == t_us / 1e6``); raises ValueError for a non-finite forecast.
+
+    orjson rather than `schema.encode`'s json: 3 µs instead of 42 µs for a 75-step forecast, at 5,000
+    forecasts a second (the same JSON values; floats in their shortest round-trip form either way).
+    """
+    if not all(map(math.isfinite, err_norm_pred_m)):
+        raise ValueError("a forecast must be finite")
+    return orjson.dumps({
         "schema": schema.Forecast.SCHEMA, "vehicle": vehicle, "run_id": run_id, "t_s": t_s, "t_us": t_us,
         "dt_s": dt_s, "horizon_s": horizon_s, "err_norm_pred_m": err_norm_pred_m, "model": model,
-    }).encode("ascii")  # fmt: skip
+    })  # fmt: skip
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,8 @@ The stack stops (SIGINT to every child, up to 2 s in total, then SIGKILL, everyt
 SIGINT/SIGTERM or when every plant has flown its run (exit 0). A child that dies unexpectedly (a
 non-zero exit, or the router/predictor exiting at all) is always reported (``quav up: NAME exited with
 code N``); with ``--restart stop`` (the default) the stack then stops with exit 1, with ``--restart
-always`` the child is started again (up to `MAX_RESTARTS` times, with a back-off): a restarted
+always`` the child is started again (with a back-off; a child that dies `MAX_RESTARTS` times within
+`RESTART_WINDOW_S` stops the stack, so a crash loop ends but a long run survives many faults): a restarted
 controller joins the run in flight and holds position (DESIGN.md §5), a restarted predictor resumes
 its forecasts. Children are asked to die with `quav up` (Linux: PR_SET_PDEATHSIG), so even a SIGKILL of
 `quav up` leaves no orphans behind.
@@ -52,7 +53,9 @@ __all__ = ["UpConfig", "add_arguments", "main", "run"]
 
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
 STOP_GRACE_S = 2.0
-MAX_RESTARTS = 5
+MAX_RESTARTS = 5  # deaths of one child within RESTART_WINDOW_S that stop the stack
+RESTART_WINDOW_S = 60.0
+RESTART_BACKOFF_S = 0.5  # before the first restart; doubled per death within the window, at most 5 s
 RESTART_POLICIES = ("stop", "always")
 _POLL_S = 0.05
 _ENDPOINT_RE = re.compile(r"^tcp/(?P<host>\[[^\]]+\]|[^:/]+):(?P<port>\d+)$")
@@ -139,7 +142,8 @@ class Child:
     ready_line: str | None = None  # a substring of a log line that means ready
     ready_port: tuple[str, int] | None = None  # or a TCP port that accepts connections
     ready_token: str | None = None  # and a zenoh liveliness token that must be alive
-    restarts: int = 0
+    restarts: int = 0  # in all
+    recent_deaths: list[float] = field(default_factory=list)  # monotonic times, the last RESTART_WINDOW_S
     process: subprocess.Popen[bytes] | None = None
     ready: threading.Event = field(default_factory=threading.Event)
     reader: threading.Thread | None = None
@@ -454,19 +458,26 @@ def _supervise_with(
             continue
         assert dead.process is not None
         _log.error("quav up: %s exited with code %s", dead.name, dead.process.returncode)
-        if config.restart == "stop" or dead.restarts >= MAX_RESTARTS:
+        now = time.monotonic()
+        dead.recent_deaths = [t for t in dead.recent_deaths if now - t < RESTART_WINDOW_S] + [now]
+        recent = len(dead.recent_deaths)
+        if config.restart == "stop" or recent >= MAX_RESTARTS:
             if config.restart != "stop":
-                _log.error("quav up: %s died %d times; stopping the stack", dead.name, dead.restarts + 1)
+                _log.error(
+                    "quav up: %s died %d times within %g s; stopping the stack",
+                    dead.name, recent, RESTART_WINDOW_S,
+                )  # fmt: skip
             return 1
         if dead.reader is not None:
             dead.reader.join(timeout=1.0)
         dead.restarts += 1
-        stop.wait(min(5.0, 0.5 * 2 ** (dead.restarts - 1)))  # back-off
+        stop.wait(min(5.0, RESTART_BACKOFF_S * 2 ** (recent - 1)))  # back-off, by the deaths in the window
         if stop.is_set():
             return 0
         _log.warning(
-            "quav up: restarting %s (restart %d of at most %d)", dead.name, dead.restarts, MAX_RESTARTS
-        )
+            "quav up: restarting %s (restart %d; %d deaths within %g s, %d stop the stack)",
+            dead.name, dead.restarts, recent, RESTART_WINDOW_S, MAX_RESTARTS,
+        )  # fmt: skip
         _start(dead, out=log_out)
     return 0
 
@@ -506,7 +517,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--restart", choices=RESTART_POLICIES, default=sup,
-        help="a part that dies: stop the stack (stop, the default) or restart it (always, up to 5 times)",
+        help="a part that dies: stop the stack (stop, the default) or restart it (always; 5 deaths of "
+        "one part within 60 s stop the stack)",
     )  # fmt: skip
 
 

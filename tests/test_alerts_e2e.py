@@ -104,7 +104,7 @@ def test_replay_is_the_online_tracker_batched(model: Predictor) -> None:
     assert any(tr.level == "critical" for _, tr in slow_tr)
 
 
-def test_the_fast_forecast_payload_is_the_schema_encoding_byte_for_byte() -> None:
+def test_the_fast_forecast_payload_is_the_schema_encoding_value_for_value() -> None:
     from predictor_service.alerting import rounded_forecasts
     from predictor_service.service import forecast_payload
 
@@ -116,9 +116,13 @@ def test_the_fast_forecast_payload_is_the_schema_encoding_byte_for_byte() -> Non
         t_us = int(rng.integers(0, 2**40))
         fields = dict(vehicle=int(rng.integers(1, 256)), run_id=int(rng.integers(0, 2**31)), t_s=t_us / 1e6,
                       t_us=t_us, dt_s=0.02, horizon_s=50 * 0.02, err_norm_pred_m=values, model="pso-lstm")  # fmt: skip
-        assert forecast_payload(**fields) == schema.encode(schema.Forecast(**fields)), k
-    with pytest.raises(ValueError):
-        forecast_payload(**{**fields, "err_norm_pred_m": (float("nan"),)})
+        fast = forecast_payload(**fields)
+        assert json.loads(fast) == json.loads(schema.encode(schema.Forecast(**fields))), k
+        assert list(json.loads(fast)) == list(json.loads(schema.encode(schema.Forecast(**fields))))  # order
+        assert schema.decode(fast, schema.Forecast) == schema.Forecast(**fields), k
+    for bad in (float("nan"), float("inf"), -float("inf")):
+        with pytest.raises(ValueError):
+            forecast_payload(**{**fields, "err_norm_pred_m": (0.1, bad)})
 
 
 def _tr(level: str) -> Transition:

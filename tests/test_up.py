@@ -419,3 +419,52 @@ def test_a_killed_router_is_restarted_and_telemetry_resumes(tmp_path: Path) -> N
             proc.wait()
     log = stderr_path.read_text()
     assert "quav up: router exited with code -9" in log and "quav up: restarting router" in log
+
+
+def _crashing_predictor() -> up.Child:
+    """A child that is ready at once and dies 0.2 s later, every time it is started."""
+    code = "print('serving', flush=True); import time; time.sleep(0.2); raise SystemExit(3)"
+    return up.Child("predictor", "predictor", [sys.executable, "-c", code], ready_line="serving")
+
+
+def _supervise(config: up.UpConfig, child: up.Child, stop: threading.Event) -> int:
+    """Supervise `child` beside a plant that flies on (the stack ends when every plant has flown)."""
+    import io
+
+    code = "print('plant listening on tcp', flush=True); import time; time.sleep(60)"
+    plant = up.Child("plant-1", "plant", [sys.executable, "-c", code], ready_line="plant listening on tcp")
+    try:
+        return up._supervise_with(
+            config, [child, plant], stop=stop, out=io.StringIO(), log_out=io.StringIO(), tokens=set
+        )
+    finally:
+        up.stop_all([child, plant])
+
+
+def test_a_crash_loop_stops_the_stack_after_max_restarts_within_the_window(monkeypatch) -> None:
+    monkeypatch.setattr(up, "RESTART_BACKOFF_S", 0.01)
+    config = _parse(["--restart", "always", "--no-router"])
+    child = _crashing_predictor()
+    assert _supervise(config, child, threading.Event()) == 1
+    assert child.restarts == up.MAX_RESTARTS - 1  # the 5th death within 60 s stops the stack
+
+
+@pytest.mark.slow
+def test_deaths_spread_beyond_the_window_are_restarted_without_end(monkeypatch) -> None:
+    """A long run survives many faults: only deaths within RESTART_WINDOW_S count against the budget."""
+    monkeypatch.setattr(up, "RESTART_BACKOFF_S", 0.3)
+    monkeypatch.setattr(up, "RESTART_WINDOW_S", 0.4)  # each death is > 0.5 s after the last one
+    config = _parse(["--restart", "always", "--no-router"])
+    child = _crashing_predictor()
+    stop = threading.Event()
+
+    def stop_after_many() -> None:
+        deadline = time.monotonic() + 30
+        while child.restarts < 2 * up.MAX_RESTARTS and time.monotonic() < deadline:
+            time.sleep(0.02)
+        stop.set()
+
+    watcher = threading.Thread(target=stop_after_many, daemon=True)
+    watcher.start()
+    assert _supervise(config, child, stop) == 0
+    assert child.restarts >= 2 * up.MAX_RESTARTS
