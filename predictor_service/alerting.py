@@ -205,7 +205,7 @@ def feature_reader(names: Sequence[str]) -> Callable[[schema.Telemetry], list[fl
 
 class PushResult(enum.StrEnum):
     ADDED = "added"
-    RESET = "reset"  # a new run or time going backwards: the window restarted with this sample
+    RESET = "reset"  # a new run, time going backwards or a new stream: the window restarted with this sample
     DUPLICATE = "duplicate"  # the same time again: skipped
 
 
@@ -224,6 +224,7 @@ class VehicleWindow:
         self.run_id: int | None = None
         self.t_us: int | None = None
         self.t_s: float | None = None
+        self.seq: int | None = None
 
     @property
     def full(self) -> bool:
@@ -232,11 +233,20 @@ class VehicleWindow:
     def clear(self) -> None:
         self._next = 0
         self.count = 0
-        self.run_id = self.t_us = self.t_s = None
+        self.run_id = self.t_us = self.t_s = self.seq = None
 
-    def push(self, run_id: int, t_us: int, t_s: float, row: Sequence[float]) -> PushResult:
+    def push(
+        self, run_id: int, t_us: int, t_s: float, row: Sequence[float], *, seq: int | None = None
+    ) -> PushResult:
+        """Add a sample. A new `run_id`, time going backwards, or `seq` going backwards (the telemetry's
+        sequence number restarts with its controller: a controller restarted mid-flight rejoins with a
+        fresh state estimate, which does not continue the old one's error series) restart the window."""
         result = PushResult.ADDED
-        if self.run_id is not None and (run_id != self.run_id or t_us < (self.t_us or 0)):
+        if self.run_id is not None and (
+            run_id != self.run_id
+            or t_us < (self.t_us or 0)
+            or (seq is not None and self.seq is not None and seq < self.seq)
+        ):
             self.clear()
             result = PushResult.RESET
         elif self.t_us is not None and t_us == self.t_us:
@@ -245,7 +255,7 @@ class VehicleWindow:
         self._rows[self._next + self.lookback] = row
         self._next = (self._next + 1) % self.lookback
         self.count = min(self.count + 1, self.lookback)
-        self.run_id, self.t_us, self.t_s = run_id, t_us, t_s
+        self.run_id, self.t_us, self.t_s, self.seq = run_id, t_us, t_s, seq
         return result
 
     def array(self) -> np.ndarray:
@@ -337,7 +347,7 @@ class VehicleTracker:
                 now_s,
             )
             self._vehicles[record.vehicle] = entry
-        result = entry.window.push(record.run_id, record.t_us, record.t_s, row)
+        result = entry.window.push(record.run_id, record.t_us, record.t_s, row, seq=record.seq)
         entry.last_seen_s = now_s
         if result is PushResult.RESET:
             entry.alerts.reset()

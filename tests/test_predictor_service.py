@@ -122,6 +122,17 @@ def test_window_resets_on_a_new_run_and_on_time_going_backwards() -> None:
     assert not window.full
 
 
+def test_window_resets_when_the_telemetry_seq_restarts_with_its_controller() -> None:
+    """A controller restarted mid-flight rejoins the same run at a later time, but with a fresh state
+    estimate and its seq back near 0: its error series does not continue the old one's."""
+    window = alerting.VehicleWindow(3, 1)
+    for k in range(4):
+        assert window.push(7, 20_000 * k, 0.02 * k, [float(k)], seq=1000 + 5 * k) is PushResult.ADDED
+    assert window.push(7, 20_000 * 9, 0.18, [0.5], seq=12) is PushResult.RESET
+    np.testing.assert_array_equal(window.array()[:, 0], [0.5])
+    assert window.push(7, 20_000 * 10, 0.2, [0.6], seq=17) is PushResult.ADDED
+
+
 class _FakeModel:
     """Forecasts the last err_norm_m for the whole horizon; records each batch it is given."""
 

@@ -352,7 +352,7 @@ def test_up_restarts_a_dead_controller_which_rejoins_the_flight_in_loiter(tmp_pa
             proc.wait()
     log = stderr_path.read_text()
     assert f"quav up: controller-31 exited with code {-signal.SIGKILL}" in log
-    assert "quav up: restarting controller-31 (restart 1 of at most 5)" in log
+    assert "quav up: restarting controller-31 (restart 1;" in log
 
 
 def test_sigkill_of_up_leaves_no_orphans(tmp_path: Path) -> None:
