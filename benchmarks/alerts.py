@@ -1,7 +1,7 @@
 """Benchmark: the online predictor (issue 8) with real processes on loopback; prints one JSON object.
 
     python benchmarks/alerts.py [--model DIR] [--latency-s 40] [--load-vehicles 100]
-                                [--lockstep-duration 20] [--skip latency,load,lead,lockstep]
+                                [--lockstep-duration 20] [--skip latency,load,lead,steps,lockstep]
 
 Every phase starts its own `quav router` on a free loopback port (``--zenoh-listen tcp/127.0.0.1:PORT``)
 and connects everything to it explicitly (multicast scouting stays off: `quav_sitl.zenoh_io`), and
@@ -26,6 +26,9 @@ waits for readiness (a bound port, a liveliness token, a first message), never a
   converging from the configured 3.5 kg to the vehicle's 1.8 kg) is reported apart, as
   ``lead_startup_alerts``. ``lead_offline_*`` replays the recorded flight through the same model offline
   (`predictor_service.replay`), as a check that no sample was lost on the way.
+- ``steps``: ``sitl-time-varying`` (unannounced payload drops) flown in process, as shipped and in 9
+  randomised variants, its alerts replayed offline: per mass step, the peak error, the crossing of
+  the warning threshold and the lead (+) or lag (-) of the warning, at 0.3 m and at 0.2 m (`_steps`).
 - ``lockstep``: plant and controller on ``sitl-time-varying`` at ``--speed max`` for
   ``--lockstep-duration`` sim seconds, telemetry on zenoh; once alone (``lockstep_without_predictor``)
   and once with a predictor serving that vehicle plus 10 simulated ones at 50 Hz
@@ -446,6 +449,73 @@ def _lead(tmp: Path, model: str | None, *, thresholds: Any) -> dict[str, Any]:
     }
 
 
+# ------------------------------------------------------------------------------------- mass steps
+
+
+def _steps(tmp: Path, model: str | None, *, thresholds: Any, runs: int = 10) -> dict[str, Any]:
+    """``sitl-time-varying`` (unannounced payload drops): per mass step, the lead (+) or lag (-) of the
+    warning relative to the error's crossing, at the shipped warning threshold and at 0.2 m.
+
+    The flights are in process (`quav dataset`: the loopback link, the same flight as SITL bit for
+    bit), the alerts offline (`predictor_service.replay`, held to the service's own path by
+    tests/test_alerts_e2e.py): variant 0 as shipped plus ``runs - 1`` randomised variants (seed 21).
+    A step cannot be foreseen, so this is a figure, not a target.
+    """
+    from predictor_service import replay
+    from predictor_service.alerting import Thresholds
+    from predictor_service.data import derive_features
+    from predictor_service.forecaster import Predictor
+    from predictor_service.service import PredictorConfig
+    from quav_sitl.recording import read_csv_recording
+
+    data = tmp / "steps.csv"
+    subprocess.run(
+        [sys.executable, "-m", "quav_sitl.cli", "dataset", "--scenario", "sitl-time-varying", "--runs",
+         str(runs), "--seed", "21", "--out", str(data), "--force", "--no-progress"],
+        check=True, capture_output=True,
+    )  # fmt: skip
+    rec = read_csv_recording(data)
+    cols = {c: np.asarray(v) for c, v in rec.data.items()}
+    predictor_model = Predictor.load(model) if model else Predictor.load_default()
+    clear_after = PredictorConfig().clear_consecutive
+    levels = {"shipped": thresholds, "warning_0.2m": Thresholds(warning_m=0.2, clear_m=0.15)}
+    out: dict[str, Any] = {"flights": 0, "steps": 0}
+    for name, th in levels.items():
+        rows = []
+        for run in np.unique(cols["run_id"]):
+            sel = cols["run_id"] == run
+            flight = {c: v[sel].astype(np.float64) for c, v in cols.items() if v.dtype.kind in "fiub"}
+            t, err, mass = flight["t_s"], flight["err_norm_m"], flight["true_mass_kg"]
+            res = replay.replay(derive_features(flight), t, predictor_model, thresholds=th, consecutive=3,
+                                clear_consecutive=clear_after)  # fmt: skip
+            raised = [x for x, tr in res.transitions if tr.level != "clear"]
+            for k in np.flatnonzero(np.diff(mass) != 0) + 1:
+                step = float(t[k])
+                window = (t >= step) & (t < step + 5.0)
+                peak = float(err[window].max())
+                crossing = replay.crossing_time_s(t[window], err[window], threshold_m=th.warning_m)
+                near = [x for x in raised if step - 2.0 <= x < step + 5.0]
+                rows.append({
+                    "run": int(run), "step_t_s": round(step, 2),
+                    "mass_kg": [round(float(mass[k - 1]), 2), round(float(mass[k]), 2)],
+                    "peak_err_m": round(peak, 3), "crossing_t_s": crossing,
+                    "alerts_t_s": [round(x, 2) for x in near],
+                    "lead_s": None if crossing is None or not near else round(crossing - near[0], 2),
+                })  # fmt: skip
+            out["flights"] = len(np.unique(cols["run_id"]))
+        out["steps"] = len(rows)
+        crossed = [r for r in rows if r["crossing_t_s"] is not None]
+        out[name] = {
+            "warning_m": th.warning_m,
+            "steps_crossing": len(crossed),
+            "crossings_warned": sum(r["lead_s"] is not None for r in crossed),
+            "leads_s": [r["lead_s"] for r in crossed],
+            "alerts_without_crossing": sum(bool(r["alerts_t_s"]) for r in rows if r["crossing_t_s"] is None),
+            "per_step": rows,
+        }
+    return out
+
+
 # ------------------------------------------------------------------------------------- lockstep
 
 
@@ -551,6 +621,8 @@ def main(*, model: str | None, latency_s: float, load_vehicles: int, lockstep_du
             lead = _lead(tmp, model, thresholds=thresholds)
             result["alert_lead_time_s"] = lead.pop("alert_lead_time_s")
             result["lead"] = lead
+        if "steps" not in skip:
+            result["mass_steps"] = _steps(tmp, model, thresholds=thresholds)
         if "lockstep" not in skip:
             result["lockstep_without_predictor"] = _lockstep(
                 tmp, model, duration=lockstep_duration, with_predictor=False
@@ -584,7 +656,7 @@ if __name__ == "__main__":
         "--lockstep-duration", type=float, default=20.0, help="sim seconds per lockstep run (20)"
     )
     parser.add_argument(
-        "--skip", default="", help="comma-separated phases to skip: latency,load,lead,lockstep"
+        "--skip", default="", help="comma-separated phases to skip: latency,load,lead,steps,lockstep"
     )
     parser.add_argument(
         "--keep", metavar="DIR", default=None, help="keep the process logs and recording in DIR"
