@@ -1,0 +1,363 @@
+"""Soak (issue 10): `quav up --vehicles 3 --speed max --restart always` under a random fault every few s.
+
+Run by hand (10 minutes; not part of the suite):
+
+    QUAV_SOAK=1 .venv/bin/python -m pytest tests/test_soak.py -s
+    QUAV_SOAK=1 QUAV_SOAK_MINUTES=2 QUAV_SOAK_OUT=soak.json .venv/bin/python -m pytest tests/test_soak.py -s
+
+Faults, one every 3–7 s of wall time, drawn at random (seeded): SIGKILL of a controller, a plant, the
+predictor or the router, SIGTERM of a controller, and a ground-station flood burst on one vehicle's
+UDP port. The third vehicle's plant and controller are never killed, so that they live the whole run.
+
+Measured, and asserted at the end:
+- every process is up (`quav up` and all 8 children), and `quav up` stops cleanly on SIGINT (exit 0);
+- resident memory: every process that lived more than 2 minutes grew by less than 20 MB from its
+  value one minute into its life (`quav up` itself included);
+- lockstep stalls: this process subscribes to ``quav/*/truth``, which each plant publishes at 50 Hz of
+  sim time as it steps. A gap of more than 1 s of wall time in a vehicle's truth is a stall unless it
+  overlaps a deliberate outage: from a fault on that vehicle's plant or controller (or the router, for
+  every vehicle) until the vehicle's truth flows again. The outages' lengths (kill → flying again)
+  are reported per fault kind. The plants' own "lockstep stall" log lines are counted too.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import os
+import random
+import re
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pytest
+
+MINUTES = float(os.environ.get("QUAV_SOAK_MINUTES", "10"))
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.timeout(int(MINUTES * 60 + 300)),
+    pytest.mark.skipif(not os.environ.get("QUAV_SOAK"), reason="a 10-minute soak: run by hand, QUAV_SOAK=1"),
+]
+
+FIRST = 40  # instances 40-42: plants on TCP 4600-4602, ground stations on UDP 14580-14582
+VEHICLES = 3
+SPARED = FIRST + 2  # the third vehicle's plant and controller are never killed
+STALL_S = 1.0
+RSS_LIMIT_MB = 20.0
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def _children(parent: int) -> dict[str, int]:
+    """`quav up`'s live children by name (``plant-41``, ``router``…), from /proc."""
+    out: dict[str, int] = {}
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+            ppid = int(stat.rsplit(")", 1)[1].split()[1])
+            argv = (entry / "cmdline").read_bytes().split(b"\0")
+        except (OSError, IndexError, ValueError):
+            continue
+        if ppid != parent or b"quav_sitl.cli" not in argv:
+            continue
+        args = [a.decode() for a in argv if a]
+        kind = args[args.index("quav_sitl.cli") + 1]
+        name = kind
+        if "--instance" in args:
+            name = f"{kind}-{int(args[args.index('--instance') + 1]) + 1}"
+        if stat.split()[2] != "Z":
+            out[name] = int(entry.name)
+    return out
+
+
+def _rss_mb(pid: int) -> float | None:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        return None
+    return None
+
+
+@dataclass
+class _Truth:
+    """Each vehicle's truth samples as (arrival wall time, run_id, sim time), and its last position."""
+
+    samples: dict[int, list[tuple[float, int, float]]] = field(default_factory=dict)
+    last_pos: dict[int, list[float]] = field(default_factory=dict)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def on_sample(self, sample: object, now: float) -> None:
+        try:
+            payload = json.loads(sample.payload.to_bytes())  # type: ignore[attr-defined]
+            vehicle, run, t_s = int(payload["vehicle"]), int(payload["run_id"]), float(payload["t_s"])
+        except (ValueError, KeyError, TypeError):
+            return
+        with self.lock:
+            self.samples.setdefault(vehicle, []).append((now, run, t_s))
+            self.last_pos[vehicle] = payload["pos_enu_m"]
+
+
+def _flood(sock: socket.socket, seconds: float) -> int:
+    """A ground station on `sock` (a vehicle's udpout target) sending COMMAND_LONG back to the vehicle
+    as fast as it can; the vehicle's address is learnt from what it sent last."""
+    from pymavlink.dialects.v20 import common as mavlink
+
+    address = None
+    while True:  # drain: the newest datagram's source is the vehicle's link now
+        try:
+            _, address = sock.recvfrom(65536)
+        except BlockingIOError:
+            break
+    if address is None:
+        return 0
+    mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+    frame = mav.command_long_encode(0, 0, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, 1, 0, 0, 0, 0, 0, 0).pack(mav)
+    sent = 0
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        try:
+            sock.sendto(frame, address)
+            sent += 1
+        except OSError:
+            time.sleep(0.001)
+    return sent
+
+
+def test_soak(tmp_path: Path) -> None:
+    from quav_sitl import zenoh_io
+    from quav_sitl.zenoh_io import ZenohOptions
+
+    rng = random.Random(int(os.environ.get("QUAV_SOAK_SEED", "1")))
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    gcs_socks = {}  # each vehicle also sends to udpout:127.0.0.1:14540+i: this process listens there
+    for k in range(VEHICLES):
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.bind(("127.0.0.1", 14540 + FIRST + k))
+        sock.setblocking(False)
+        gcs_socks[FIRST + k + 1] = sock
+    argv = ["--vehicles", str(VEHICLES), "--instance", str(FIRST), "--speed", "max", "--restart", "always",
+            "--duration", "1000000", "--zenoh-listen", endpoint]  # fmt: skip
+    stderr_path = tmp_path / "up.stderr"
+    stall_lines: list[str] = []
+    truth = _Truth()
+    faults: list[dict[str, object]] = []
+    rss: dict[tuple[str, int], list[tuple[float, float]]] = {}
+    with stderr_path.open("w") as stderr:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "quav_sitl.cli", "up", *argv],
+            stdout=subprocess.PIPE, stderr=stderr, text=True, start_new_session=True,
+        )  # fmt: skip
+        try:
+            assert proc.stdout is not None
+            ready_deadline = time.monotonic() + 120
+            for line in proc.stdout:  # the status table comes once everything is ready
+                if line.startswith("  stop:") or time.monotonic() > ready_deadline:
+                    break
+            threading.Thread(target=lambda: [None for _ in proc.stdout or ()], daemon=True).start()
+            children = _children(proc.pid)
+            assert len(children) == 2 * VEHICLES + 2, children
+            with zenoh_io.open_session(ZenohOptions(connect=(endpoint,))) as session:
+                assert session.wait_open(timeout_s=20)
+                sub = zenoh_io.declare_subscriber_channel(session, "quav/*/truth", capacity=1_000_000)
+                done = threading.Event()
+
+                def read_truth() -> None:
+                    while not done.is_set():
+                        first = sub.recv(timeout_s=0.05)
+                        now = time.monotonic()
+                        for sample in [first, *sub.drain()] if first is not None else []:
+                            truth.on_sample(sample, now)
+
+                reader = threading.Thread(target=read_truth, daemon=True)
+                reader.start()
+                start = time.monotonic()
+                end = start + MINUTES * 60.0
+                next_fault = start + 20.0  # a quiet first 20 s
+                next_rss = start
+                while (now := time.monotonic()) < end:
+                    assert proc.poll() is None, "quav up died"
+                    if now >= next_rss:
+                        live = _children(proc.pid) | {"up": proc.pid}
+                        for name, pid in live.items():
+                            mb = _rss_mb(pid)
+                            if mb is not None:
+                                rss.setdefault((name, pid), []).append((now, mb))
+                        next_rss = now + 5.0
+                    if now >= next_fault:
+                        faults.append(_inject(rng, proc.pid, gcs_socks, now))
+                        next_fault = time.monotonic() + rng.uniform(3.0, 7.0)
+                    time.sleep(0.05)
+                time.sleep(8.0)  # let the last fault recover before judging the end state
+                final_children = _children(proc.pid)
+                final_pos = dict(truth.last_pos)
+                done.set()
+                reader.join(timeout=2.0)
+                sub.undeclare()
+        finally:
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+            try:
+                code = proc.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                code = proc.wait()
+            for sock in gcs_socks.values():
+                sock.close()
+    log = stderr_path.read_text(errors="replace")
+    stall_lines = [line for line in log.splitlines() if "lockstep stall" in line]
+    summary = _summarise(faults, truth, rss, stall_lines, final_children, final_pos, code, log)
+    text = json.dumps(summary, indent=1)
+    print(text)
+    if os.environ.get("QUAV_SOAK_OUT"):
+        Path(os.environ["QUAV_SOAK_OUT"]).write_text(text + "\n")
+    assert code == 0, log[-3000:]
+    assert len(final_children) == 2 * VEHICLES + 2, final_children
+    assert summary["stalls_outside_outages"] == [], summary["stalls_outside_outages"]
+    assert summary["rss_over_limit"] == [], summary["rss_over_limit"]
+    assert not [v for v, pos in final_pos.items() if not pos[2] > 0.5], final_pos  # every vehicle flying
+    lags = summary["s_since_last_truth_at_summary"]
+    assert all(lag is not None and lag < 15.0 for lag in lags.values()), lags  # no vehicle stuck at the end
+
+
+def _inject(
+    rng: random.Random, up_pid: int, gcs_socks: dict[int, socket.socket], now: float
+) -> dict[str, object]:
+    children = _children(up_pid)
+    spared = {f"plant-{SPARED + 1}", f"controller-{SPARED + 1}"}
+    kinds = ["kill-controller", "kill-controller", "term-controller", "kill-plant", "kill-predictor",
+             "kill-router", "flood"]  # fmt: skip
+    kind = rng.choice(kinds)
+    fault: dict[str, object] = {"t": now, "kind": kind}
+    if kind == "flood":
+        vehicle = rng.choice(sorted(gcs_socks))
+        fault["vehicle"] = vehicle
+        fault["sent"] = _flood(gcs_socks[vehicle], 2.0)
+        return fault
+    role = kind.split("-", 1)[1]
+    names = sorted(n for n in children if n.startswith(role) and n not in spared)
+    if not names:
+        fault["skipped"] = "no live target"
+        return fault
+    name = rng.choice(names)
+    fault["target"] = name
+    fault["vehicle"] = int(name.split("-")[1]) if "-" in name else None
+    sig = signal.SIGTERM if kind.startswith("term") else signal.SIGKILL
+    try:
+        os.kill(children[name], sig)
+    except ProcessLookupError:
+        fault["skipped"] = "gone"
+    return fault
+
+
+def _summarise(faults, truth, rss, stall_lines, final_children, final_pos, code, log) -> dict[str, object]:
+    """The soak's figures. A stall: over more than `STALL_S` of wall time between two truth samples of
+    one run, the plant's sim time advanced by less than `_PROGRESS_S` (dropped samples, e.g. while the
+    router is down or this process is starved, advance the sim time and are no stall). A stall is
+    excused when it overlaps an outage: a fault on that vehicle's plant or controller until its sim
+    time advances again."""
+    vehicles = [FIRST + k + 1 for k in range(VEHICLES)]
+    with truth.lock:
+        samples = {v: list(truth.samples.get(v, [])) for v in vehicles}
+    outages: dict[int, list[tuple[float, float]]] = {v: [] for v in vehicles}
+    outage_s: dict[str, list[float]] = {}
+    for f in faults:
+        kind = str(f["kind"])
+        if "skipped" in f or kind in ("flood", "kill-predictor", "kill-router"):
+            continue
+        v, t0 = int(f["vehicle"]), float(f["t"])  # type: ignore[arg-type]
+        back = _flying_again(samples[v], t0)
+        outages[v].append((t0, back))
+        outage_s.setdefault(kind, []).append(back - t0)
+    blind_s = []  # router kills: how long this process saw no truth at all
+    for f in faults:
+        if f["kind"] == "kill-router":
+            t0 = float(f["t"])  # type: ignore[arg-type]
+            firsts = [next((a for a, _, _ in samples[v] if a > t0 + 0.3), None) for v in vehicles]
+            blind_s.append(max((x - t0 for x in firsts if x is not None), default=float("nan")))
+    stalls = []
+    for v in vehicles:
+        for (a, run_a, ts_a), (b, run_b, ts_b) in itertools.pairwise(samples[v]):
+            if b - a <= STALL_S or (run_a == run_b and ts_b - ts_a >= _PROGRESS_S):
+                continue
+            if not any(t0 - 0.5 <= b and a <= t1 for t0, t1 in outages[v]):
+                stalls.append({"vehicle": v, "wall_gap_s": round(b - a, 3), "sim_advance_s": round(ts_b - ts_a, 3),
+                               "new_run": run_a != run_b})  # fmt: skip
+    ends = {v: round(time.monotonic() - samples[v][-1][0], 1) if samples[v] else None for v in vehicles}
+    growth = []
+    over = []
+    for (name, pid), series in sorted(rss.items()):
+        t_first = series[0][0]
+        if series[-1][0] - t_first < 120.0:
+            continue
+        at_minute = next(mb for t, mb in series if t - t_first >= 60.0)
+        grown = series[-1][1] - at_minute
+        growth.append({"process": name, "pid": pid, "rss_mb_at_1min": round(at_minute, 1),
+                       "rss_mb_end": round(series[-1][1], 1), "growth_mb": round(grown, 1),
+                       "lived_s": round(series[-1][0] - t_first)})  # fmt: skip
+        if grown >= RSS_LIMIT_MB:
+            over.append(growth[-1])
+    counts: dict[str, int] = {}
+    for f in faults:
+        counts[str(f["kind"])] = counts.get(str(f["kind"]), 0) + 1
+    return {
+        "faults": len(faults),
+        "fault_counts": counts,
+        "skipped_faults": sum("skipped" in f for f in faults),
+        "flood_commands_sent": sum(int(f.get("sent", 0)) for f in faults),  # type: ignore[arg-type]
+        "outage_s": {
+            k: {"n": len(v), "median": round(sorted(v)[len(v) // 2], 2), "max": round(max(v), 2)}
+            for k, v in outage_s.items()
+        },
+        "router_kill_truth_blind_s": [round(x, 2) for x in blind_s],
+        "truth_samples": {v: len(samples[v]) for v in vehicles},
+        "truth_sim_s_seen": {v: round(sum(_runs_sim_s(samples[v])), 1) for v in vehicles},
+        "s_since_last_truth_at_summary": ends,
+        "stalls_outside_outages": stalls,
+        "plant_stall_log_lines": len(stall_lines),
+        "restarts_logged": len(re.findall(r"quav up: restarting", log)),
+        "rss": growth,
+        "rss_over_limit": over,
+        "final_children": sorted(final_children),
+        "final_pos_enu_m": {v: [round(x, 2) for x in p] for v, p in final_pos.items()},
+        "up_exit_code": code,
+        "load_average": os.getloadavg(),
+    }
+
+
+_PROGRESS_S = 0.1  # sim seconds: five telemetry periods
+
+
+def _flying_again(samples: list[tuple[float, int, float]], t0: float) -> float:
+    """Wall time at which the vehicle's sim time advanced again after a fault at `t0`: the first sample
+    after `t0` of a new run at t ≥ 0.5 s, or of the same run 0.5 s of sim time past where it was."""
+    before = [(run, ts) for a, run, ts in samples if a <= t0]
+    if not before:
+        return t0
+    run0, ts0 = before[-1]
+    for a, run, ts in samples:
+        if a > t0 and ((run != run0 and ts >= 0.5) or (run == run0 and ts >= ts0 + 0.5)):
+            return a
+    return float("inf")
+
+
+def _runs_sim_s(samples: list[tuple[float, int, float]]) -> list[float]:
+    """Sim seconds flown per run, as seen."""
+    spans: dict[int, tuple[float, float]] = {}
+    for _, run, ts in samples:
+        lo, hi = spans.get(run, (ts, ts))
+        spans[run] = (min(lo, ts), max(hi, ts))
+    return [hi - lo for lo, hi in spans.values()]
