@@ -49,6 +49,7 @@ __all__ = [
     "rounded_forecasts",
 ]
 
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
 FORECAST_DECIMALS = 5  # metres: 10 µm
 _FLAT_RE = re.compile(r"^(.+)_([0-9]+)$")
 _TELEMETRY_FIELDS = frozenset(f.name for f in fields(schema.Telemetry))
@@ -335,6 +336,12 @@ class VehicleTracker:
         if self.vehicles and record.vehicle not in self.vehicles:
             return None
         row = self._read(record)
+        for value in row:
+            if not -_FLOAT32_MAX <= value <= _FLOAT32_MAX:  # the window is float32: it would hold inf
+                raise schema.SchemaError(
+                    f"{record.SCHEMA}: a feature is beyond float32's range ({value!r})",
+                    kind=f"{record.SCHEMA}: a feature beyond float32",
+                )
         entry = self._vehicles.get(record.vehicle)
         if entry is None:
             entry = _Vehicle(
@@ -354,6 +361,11 @@ class VehicleTracker:
         if result is not PushResult.DUPLICATE:
             entry.pending = True
         return result
+
+    def skip_pending(self) -> None:
+        """Forget which vehicles have a new sample (after a pass that could not forecast them)."""
+        for entry in self._vehicles.values():
+            entry.pending = False
 
     def expire(self, now_s: float, timeout_s: float) -> list[int]:
         """Drop the vehicles silent for more than `timeout_s`; returns their ids."""

@@ -19,6 +19,7 @@ a test holds it to ``schema.encode(schema.Forecast(...))`` value for value and d
 from __future__ import annotations
 
 import argparse
+import functools
 import logging
 import math
 import threading
@@ -226,7 +227,7 @@ def serve(config: PredictorConfig, *, stop: threading.Event, session: Any, model
     subscriber = zenoh_io.declare_subscriber_channels(session, keys)
     outputs = _Outputs(session, model)
     rejected: Counter[str] = Counter()
-    forecasts = passes = 0
+    forecasts = passes = failed_passes = 0
     first_pass_s: float | None = None
     last_pass_s: float | None = None
     started = time.monotonic()
@@ -245,11 +246,14 @@ def serve(config: PredictorConfig, *, stop: threading.Event, session: Any, model
             for sample in samples:
                 try:
                     record = schema.decode(sample.payload.to_bytes(), schema.Telemetry)
-                    if zenoh_io.vehicle_from_key(str(sample.key_expr)) != record.vehicle:
-                        raise schema.SchemaError(f"payload vehicle {record.vehicle} on key {sample.key_expr}")
+                    if _vehicle_of_key(str(sample.key_expr)) != record.vehicle:
+                        raise schema.SchemaError(
+                            f"payload vehicle {record.vehicle} on key {sample.key_expr}",
+                            kind="payload vehicle differs from the key's",
+                        )
                     result = tracker.add(record, now)
                 except schema.SchemaError as exc:
-                    kind = str(exc).split(":")[0]
+                    kind = exc.kind  # a fixed set: a flood of distinct bad values is one kind each
                     rejected[kind] += 1
                     if rejected[kind] == 1:
                         log.warning(
@@ -260,7 +264,16 @@ def serve(config: PredictorConfig, *, stop: threading.Event, session: Any, model
                     if record.vehicle not in outputs.by_vehicle:
                         log.info("serving vehicle %d (run %d)", record.vehicle, record.run_id)
                     outputs.ensure(record.vehicle)
-            results = forecast_pending(tracker, model)
+            try:
+                results = forecast_pending(tracker, model)
+            except (ValueError, RuntimeError) as exc:  # never expected: rows are checked on entry
+                failed_passes += 1
+                if failed_passes == 1:
+                    log.error(
+                        "a forecast pass failed (its samples are skipped; further ones counted): %s", exc
+                    )
+                tracker.skip_pending()
+                results = []
             for result in results:
                 outputs.publish_alert(result, log)
             for result in results:
@@ -279,11 +292,18 @@ def serve(config: PredictorConfig, *, stop: threading.Event, session: Any, model
         span_s = 0.0 if first_pass_s is None or last_pass_s is None else last_pass_s - first_pass_s
         log.info(
             "predictor stopped after %.1f s wall; %d forecasts in %d passes over %.3f s; malformed samples "
-            "%s; subscriber dropped %d; publish dropped %d; non-finite forecasts %d",
+            "%s; subscriber dropped %d; publish dropped %d; non-finite forecasts %d; failed passes %d",
             time.monotonic() - started, forecasts, passes, span_s, dict(rejected),
-            getattr(subscriber, "dropped", 0), outputs.dropped, outputs.nonfinite,
+            getattr(subscriber, "dropped", 0), outputs.dropped, outputs.nonfinite, failed_passes,
         )  # fmt: skip
     return 0
+
+
+@functools.lru_cache(maxsize=1024)  # the keys are few; bounded against a flood of distinct ones
+def _vehicle_of_key(key: str) -> int | None:
+    from quav_sitl import zenoh_io
+
+    return zenoh_io.vehicle_from_key(key)
 
 
 def _wait_and_drain(subscriber: Any, stop: threading.Event) -> list[Any]:

@@ -2,7 +2,9 @@
 
 It subscribes to ``quav/*/alerts`` (``quav/{V}/alerts`` with ``--vehicle V``), and with ``--forecasts``
 also to ``quav/*/forecast``, and writes each payload to stdout as one compact JSON object per line,
-flushed at once. A payload that is not a JSON object is logged (to stderr) and skipped. It exits 0 on
+flushed at once. A payload that is not a valid record of its key's schema (`quav_sitl.schema`: an alert on
+``alerts``, a forecast on ``forecast``, for the key's vehicle) is skipped, counted by kind, and the first
+of each kind is logged to stderr; the counts are logged at exit. It exits 0 on
 SIGINT/SIGTERM, after ``--max-messages N`` lines, or when nothing arrived for ``--idle-timeout S``.
 zenoh itself writes nothing to stdout unless RUST_LOG is set.
 """
@@ -14,6 +16,7 @@ import json
 import sys
 import threading
 import time
+from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any, TextIO
 
@@ -21,7 +24,7 @@ from quav_sitl.config import InvalidValue
 from quav_sitl.options import build_config
 from quav_sitl.zenoh_io import ZenohOptions
 
-__all__ = ["AlertsConfig", "add_arguments", "format_line", "main", "run"]
+__all__ = ["AlertsConfig", "add_arguments", "check_payload", "format_line", "main", "run"]
 
 _WAIT_S = 0.05
 
@@ -59,10 +62,26 @@ class AlertsConfig:
 
 def format_line(payload: bytes) -> str:
     """The payload re-encoded as one compact JSON line; ValueError if it is not a JSON object."""
-    obj = json.loads(payload)
+    try:
+        obj = json.loads(payload)
+    except RecursionError:
+        raise ValueError("payload is not valid JSON: nested too deeply") from None
     if not isinstance(obj, dict):
         raise ValueError(f"payload is not a JSON object but {type(obj).__name__}")
     return json.dumps(obj, separators=(",", ":"), allow_nan=False)
+
+
+def check_payload(key: str, payload: bytes) -> str:
+    """The line to print for a sample on `key`; `schema.SchemaError` (with its `kind`) if it is invalid."""
+    from quav_sitl import schema, zenoh_io
+
+    expected = schema.Forecast if key.endswith("/forecast") else schema.Alert
+    record = schema.decode(payload, expected)
+    if zenoh_io.vehicle_from_key(key) != record.vehicle:
+        raise schema.SchemaError(
+            f"payload vehicle {record.vehicle} on key {key}", kind="payload vehicle differs from the key's"
+        )
+    return format_line(payload)  # as sent: the producer's field order and any fields added later
 
 
 def main(config: AlertsConfig, *, stop: threading.Event | None = None, out: TextIO | None = None) -> int:
@@ -73,7 +92,7 @@ def main(config: AlertsConfig, *, stop: threading.Event | None = None, out: Text
     out = sys.stdout if out is None else out
     log = setup_logging(config.log_level, name="quav.alerts")
     printed = 0
-    skipped = 0
+    skipped: Counter[str] = Counter()  # per kind (`schema.SchemaError.kind`)
     start = last = time.monotonic()
     with stop_on_signals(stop) as stopping, zenoh_io.open_session(config.zenoh) as session:
         subscriber = zenoh_io.declare_subscriber_channels(session, list(config.keys()))
@@ -91,13 +110,15 @@ def main(config: AlertsConfig, *, stop: threading.Event | None = None, out: Text
             samples: list[Any] = [first, *subscriber.drain()]
             last = now
             for sample in samples:
+                key = str(sample.key_expr)
                 try:
-                    line = format_line(sample.payload.to_bytes())
-                except ValueError as exc:
-                    skipped += 1
-                    if skipped == 1:
+                    line = check_payload(key, sample.payload.to_bytes())
+                except ValueError as exc:  # a SchemaError, or (a valid record) a line that cannot print
+                    kind = getattr(exc, "kind", "unprintable")
+                    skipped[kind] += 1
+                    if skipped[kind] == 1:
                         log.warning(
-                            "skipped a payload on %s (further ones are counted): %s", sample.key_expr, exc
+                            "skipped a payload on %s (further ones of this kind are counted): %s", key, exc
                         )
                     continue
                 try:
@@ -110,7 +131,7 @@ def main(config: AlertsConfig, *, stop: threading.Event | None = None, out: Text
                     stopping.set()
                     break
         subscriber.undeclare()
-    log.info("printed %d messages, skipped %d", printed, skipped)
+    log.info("printed %d messages, skipped %d %s", printed, skipped.total(), dict(skipped))
     return 0
 
 

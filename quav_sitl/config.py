@@ -71,8 +71,14 @@ def _join(prefix: str, key: str) -> str:
     return f"{prefix}.{key}" if prefix else key
 
 
+def _printable(key: str) -> str:
+    """A key as shown in a one-line message: control characters (a quoted TOML key may hold a newline)
+    escaped."""
+    return key if key.isprintable() else key.encode("unicode_escape").decode("ascii")
+
+
 def _fail(source: str, key: str, message: str) -> ConfigError:
-    return ConfigError(f"{source}: key '{key}': {message}")
+    return ConfigError(f"{source}: key '{_printable(key)}': {message}")
 
 
 def _convert(tp: Any, value: Any, *, source: str, key: str) -> Any:
@@ -148,7 +154,7 @@ def _convert_tagged(members: list[Any], value: Any, *, source: str, key: str) ->
         for kind in typing.get_args(hints["kind"]):
             by_kind[kind] = member
     kind = value.get("kind")
-    if kind not in by_kind:
+    if not isinstance(kind, str) or kind not in by_kind:  # an array or table cannot be a dict key
         choices = ", ".join(repr(k) for k in by_kind)
         raise _fail(source, _join(key, "kind"), f"must be one of {choices}, got {kind!r}")
     return _build(by_kind[kind], value, source=source, prefix=key)
@@ -161,7 +167,7 @@ def _build(cls: type[T], data: Mapping[str, Any], *, source: str, prefix: str) -
     if unknown:
         expected = ", ".join(fields)
         raise ConfigError(
-            f"{source}: unknown key '{_join(prefix, unknown[0])}' (expected one of: {expected})"
+            f"{source}: unknown key '{_printable(_join(prefix, unknown[0]))}' (expected one of: {expected})"
         )
     kwargs: dict[str, Any] = {}
     for name, field in fields.items():
@@ -191,7 +197,7 @@ def from_mapping(cls: type[T], data: Mapping[str, Any], *, source: str) -> T:
 
 
 def read_toml(path: str | Path) -> dict[str, Any]:
-    """Read a TOML file; a missing file or bad TOML syntax becomes a ConfigError naming the file."""
+    """Read a TOML file; a missing or unreadable file or bad TOML becomes a ConfigError naming the file."""
     path = Path(path)
     try:
         with path.open("rb") as fh:
@@ -204,6 +210,10 @@ def read_toml(path: str | Path) -> dict[str, Any]:
         raise ConfigError(f"{path}: invalid TOML: {exc}") from None
     except UnicodeDecodeError:
         raise ConfigError(f"{path}: invalid TOML: not UTF-8 text") from None
+    except RecursionError:  # tomllib parses nested arrays and inline tables recursively
+        raise ConfigError(f"{path}: invalid TOML: nested too deeply") from None
+    except OSError as exc:  # permission denied, an unreadable device ...
+        raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
 
 
 def load_file(cls: type[T], path: str | Path, *, overrides: Mapping[str, Any] | None = None) -> T:
@@ -226,6 +236,8 @@ def parse_override(text: str) -> tuple[str, Any]:
         value = tomllib.loads(f"v = {raw}")["v"]
     except tomllib.TOMLDecodeError:
         value = raw.strip()
+    except RecursionError:
+        raise ConfigError(f"--set {key}=...: the value is nested too deeply") from None
     return key, value
 
 
@@ -254,8 +266,10 @@ def merge(base: Mapping[str, Any], top: Mapping[str, Any]) -> dict[str, Any]:
     result = dict(base)
     for key, value in top.items():
         below = result.get(key)
-        same_kind = not isinstance(value, Mapping) or "kind" not in value or (
-            isinstance(below, Mapping) and below.get("kind") == value["kind"]
+        same_kind = (
+            not isinstance(value, Mapping)
+            or "kind" not in value
+            or (isinstance(below, Mapping) and below.get("kind") == value["kind"])
         )
         if isinstance(value, Mapping) and isinstance(below, Mapping) and same_kind:
             result[key] = merge(below, value)

@@ -656,6 +656,15 @@ def load_setup(name: str, *, overrides: dict[str, Any] | None = None) -> Setup:
     scenario_path = resolve("scenarios", name)
     scenario: Scenario = _load("scenarios", name, overrides, None)
     base = scenario_path.parent
+    for kind, key in (("vehicles", "vehicle"), ("gains", "gains"), ("noise", "noise")):
+        # a name or path that finds no file: say which file and key named it (the file's own errors
+        # below name that file)
+        try:
+            path = resolve(kind, getattr(scenario, key), relative_to=base)
+        except ConfigError as exc:
+            raise ConfigError(f"{scenario_path.name}: key '{key}': {exc}") from None
+        if not path.is_file():
+            raise ConfigError(f"{scenario_path.name}: key '{key}': no such file {str(path)!r}")
     return Setup(
         scenario=scenario,
         vehicle=_load("vehicles", scenario.vehicle, inner.get("vehicle"), base),

@@ -144,6 +144,25 @@ class RecordingJoiner:
         return counts
 
 
+def decode_sample(key: str, payload: bytes) -> schema.Telemetry | schema.Truth:
+    """The record of a sample on ``quav/{v}/telemetry`` or ``quav/{v}/truth``: that key's schema, for
+    that vehicle, and one the recording columns can hold; raises `schema.SchemaError` (whose `kind`
+    counts it) otherwise."""
+    from quav_sitl import zenoh_io
+
+    expected = schema.Truth if key.endswith("/truth") else schema.Telemetry
+    record = schema.decode(payload, expected)
+    if zenoh_io.vehicle_from_key(key) != record.vehicle:
+        raise schema.SchemaError(
+            f"payload vehicle {record.vehicle} on key {key}", kind="payload vehicle differs from the key's"
+        )
+    try:
+        schema.flatten(record)  # e.g. a hexarotor's 6 motor commands: the columns hold 4
+    except ValueError as exc:
+        raise schema.SchemaError(f"{record.SCHEMA}: not recordable: {exc}", kind="not recordable") from None
+    return record
+
+
 def main(config: RecordConfig, *, stop: Any = None) -> int:
     """Record until SIGINT/SIGTERM, ``stop`` (a threading.Event) or one of the config's bounds."""
     from quav_sitl import zenoh_io
@@ -174,13 +193,9 @@ def main(config: RecordConfig, *, stop: Any = None) -> int:
                 continue
             last = now
             try:
-                record = schema.decode(sample.payload.to_bytes())
-                if not isinstance(record, schema.Telemetry | schema.Truth):
-                    raise schema.SchemaError(f"unexpected schema '{record.SCHEMA}' on {sample.key_expr}")
-                if zenoh_io.vehicle_from_key(str(sample.key_expr)) != record.vehicle:
-                    raise schema.SchemaError(f"payload vehicle {record.vehicle} on key {sample.key_expr}")
+                record = decode_sample(str(sample.key_expr), sample.payload.to_bytes())
             except schema.SchemaError as exc:
-                kind = str(exc).split(":")[0]
+                kind = exc.kind  # a fixed set: a flood of distinct bad values is still one kind each
                 rejected[kind] += 1
                 if rejected[kind] == 1:  # once per kind: no log floods
                     log.warning("rejected a sample (further ones of this kind are only counted): %s", exc)

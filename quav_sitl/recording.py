@@ -30,18 +30,22 @@ truth-only rows have no ``seq``). Other columns are float64 when every cell is a
 
 An NPZ run file holds named arrays plus the metadata as a JSON string array under ``__metadata__``. It is
 written to ``.<name>.tmp-<pid>`` in the same directory, fsynced and renamed over the final name, so the
-final name holds either the previous file or the complete new one. Object arrays are refused on writing
-and reading: run files are never unpickled.
+final name holds either the previous file or the complete new one. A writer killed while writing leaves
+its temporary behind; the next successful write of the same name removes it. Object arrays are refused
+on writing and reading: run files are never unpickled.
 """
 
 from __future__ import annotations
 
 import csv
+import glob
 import json
 import math
 import os
 import re
+import tokenize
 import zipfile
+import zlib
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -58,6 +62,7 @@ __all__ = [
     "Recording",
     "read_csv_recording",
     "read_npz",
+    "remove_stale_temporaries",
     "write_npz_atomic",
 ]
 
@@ -272,7 +277,10 @@ def _parse(raw: bytes, name: str) -> _Parsed:
     if index == len(lines):  # the header line is not complete yet
         return _Parsed(metadata, (), [], [], end)
     header_line = index + 1
-    columns = tuple(next(csv.reader([lines[index].rstrip("\r")], strict=True)))
+    try:
+        columns = tuple(next(csv.reader([lines[index].rstrip("\r")], strict=True)))
+    except csv.Error as error:  # e.g. an unclosed quote
+        raise ValueError(f"{name}: line {header_line}: {error}") from None
     if "" in columns or len(set(columns)) != len(columns):
         raise ValueError(f"{name}: line {header_line}: column names must be nonempty and unique")
     data_lines = lines[index + 1 :]
@@ -395,6 +403,36 @@ def write_npz_atomic(
         temporary.unlink(missing_ok=True)
         raise
     _fsync_directory(path.parent)
+    remove_stale_temporaries(path)
+
+
+_TEMPORARY_PID = re.compile(r"\.tmp-([0-9]+)")
+
+
+def remove_stale_temporaries(path: str | os.PathLike[str]) -> list[Path]:
+    """Remove the temporaries ``.<name>.tmp-<pid>`` of `path` left by writers that were killed (SIGKILL
+    or a power cut lets no writer clean up); a temporary of a live process is left alone. Returns the
+    paths removed. `write_npz_atomic` calls it after each successful write."""
+    path = Path(path)
+    removed: list[Path] = []
+    prefix = f".{path.name}"
+    for candidate in path.parent.glob(f"{glob.escape(prefix)}.tmp-*"):
+        match = _TEMPORARY_PID.fullmatch(candidate.name[len(prefix) :])
+        if match is None or _process_alive(int(match.group(1))):
+            continue
+        candidate.unlink(missing_ok=True)
+        removed.append(candidate)
+    return removed
+
+
+def _process_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError):  # another user's process, or not a pid: leave it alone
+        return True
+    return True
 
 
 def _fsync_directory(directory: Path) -> None:
@@ -408,12 +446,22 @@ def _fsync_directory(directory: Path) -> None:
         os.close(descriptor)
 
 
+_CORRUPTED = (EOFError, OSError, zipfile.BadZipFile, zlib.error, SyntaxError, tokenize.TokenError)
+
+
 def read_npz(path: str | os.PathLike[str]) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-    """Read a run file written by `write_npz_atomic`: (arrays, metadata). Never unpickles."""
+    """Read a run file written by `write_npz_atomic`: (arrays, metadata). Never unpickles.
+
+    Raises ValueError naming the file for anything else: a pickle, a truncated or corrupted archive.
+    """
     try:
         loaded = np.load(path, allow_pickle=False)
     except ValueError as error:
         raise ValueError(f"{path}: {error}") from None
+    except EOFError:  # an empty file
+        raise ValueError(f"{path}: not an NPZ run file (empty or truncated)") from None
+    except zipfile.BadZipFile as error:  # a cut or corrupted archive
+        raise ValueError(f"{path}: not an NPZ run file ({error})") from None
     if not isinstance(loaded, np.lib.npyio.NpzFile):
         raise ValueError(f"{path}: not an NPZ run file")
     with loaded:
@@ -422,9 +470,15 @@ def read_npz(path: str | os.PathLike[str]) -> tuple[dict[str, np.ndarray], dict[
             try:
                 arrays[key] = loaded[key]
             except ValueError as error:
+                if "allow_pickle" not in str(error):
+                    raise ValueError(f"{path}: array {key!r} is corrupted ({error})") from None
                 raise ValueError(
                     f"{path}: array {key!r} cannot be read without unpickling ({error})"
                 ) from None
+            # a bad CRC, a cut member, a header numpy cannot parse (its parser raises these), a flipped
+            # offset (zipfile seeks to a negative position: OSError)
+            except _CORRUPTED as error:
+                raise ValueError(f"{path}: array {key!r} is corrupted ({error})") from None
     text = arrays.pop(_NPZ_METADATA, None)
     if text is None or text.dtype.kind != "U" or text.ndim != 0:
         raise ValueError(f"{path}: no {_NPZ_METADATA!r} JSON string; not a quav run file")

@@ -42,6 +42,8 @@ from dataclasses import dataclass, field, fields
 from types import MappingProxyType
 from typing import Any, ClassVar, TypeVar, overload
 
+import orjson
+
 __all__ = [
     "SCHEMAS",
     "Alert",
@@ -60,7 +62,17 @@ __all__ = [
 
 
 class SchemaError(ValueError):
-    """A payload or record that does not match its schema; the message says exactly why."""
+    """A payload or record that does not match its schema; the message says exactly why.
+
+    `kind` names the kind of rejection without the offending value ("payload is not valid JSON",
+    "unknown schema", "quav.telemetry/1: field 'pos_enu_m'"), so that a consumer can count rejections
+    and log the first of each kind without a hostile sender choosing how many kinds there are. It
+    defaults to the message.
+    """
+
+    def __init__(self, message: str, *, kind: str | None = None) -> None:
+        super().__init__(message)
+        self.kind = message if kind is None else kind
 
 
 class _Invalid(Exception):
@@ -320,13 +332,16 @@ def _check_fields(cls: type[_Record], values: Mapping[str, Any]) -> dict[str, An
         try:
             checked[name] = check(values[name])
         except KeyError:
-            raise SchemaError(f"{cls.SCHEMA}: missing field {name!r}") from None
+            message = f"{cls.SCHEMA}: missing field {name!r}"
+            raise SchemaError(message, kind=message) from None
         except _Invalid as error:
-            raise SchemaError(f"{cls.SCHEMA}: field {name!r} {error}") from None
+            kind = f"{cls.SCHEMA}: field {name!r}"
+            raise SchemaError(f"{kind} {error}", kind=kind) from None
     t_exact = checked["t_us"] / 1e6
     if checked["t_s"] != t_exact:
         raise SchemaError(
-            f"{cls.SCHEMA}: field 't_s' must equal t_us / 1e6 = {t_exact!r}, got {checked['t_s']!r}"
+            f"{cls.SCHEMA}: field 't_s' must equal t_us / 1e6 = {t_exact!r}, got {checked['t_s']!r}",
+            kind=f"{cls.SCHEMA}: field 't_s'",
         )
     return checked
 
@@ -430,8 +445,13 @@ class Alert(_Record):
 Record = Telemetry | Truth | Forecast | Alert
 _RecordT = TypeVar("_RecordT", Telemetry, Truth, Forecast, Alert)
 
-# A constant: JSONEncoder keeps only its options (json.dumps would build one per call).
-_JSON_ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
+# JSON through orjson: at 5,000 samples a second (100 vehicles at 50 Hz into one predictor) the
+# standard library's json costs ~17 µs to parse a telemetry sample and ~40 µs to write one, orjson ~3 µs
+# each. Records hold only finite floats, ints within int64, strings, booleans and tuples, which orjson
+# writes as the standard library would (floats in their shortest round-trip form). A payload orjson
+# cannot parse is parsed again by the standard library, so that what it accepts beyond strict JSON
+# (NaN and Infinity tokens, lone surrogates) is refused by the field checks with their exact messages.
+_ASCII_JSON = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
 
 SCHEMAS: MappingProxyType[str, type[Record]] = MappingProxyType(
     {cls.SCHEMA: cls for cls in (Alert, Forecast, Telemetry, Truth)}
@@ -445,7 +465,10 @@ def encode(record: Record) -> bytes:
     payload: dict[str, Any] = {"schema": record.SCHEMA}
     for name in record._NAMES:
         payload[name] = getattr(record, name)
-    return _JSON_ENCODER.encode(payload).encode("ascii")
+    out = orjson.dumps(payload)
+    if not out.isascii():  # a non-ASCII string (rare): escaped as the standard library does
+        out = _ASCII_JSON.encode(payload).encode("ascii")
+    return out
 
 
 @overload
@@ -455,40 +478,49 @@ def decode(data: bytes | bytearray | memoryview | str, expected: None = None) ->
 def decode(data: bytes | bytearray | memoryview | str, expected: type[Record] | None = None) -> Record:
     """Parse and validate one payload; with `expected`, only that record type is accepted.
 
-    Raises `SchemaError` with the reason for anything that is not a valid payload.
+    Raises `SchemaError` with the reason for anything that is not a valid payload (its `kind` is one of
+    a fixed set: the ``payload ...`` and ``... schema`` kinds below, or a field of the record type).
     """
     if expected is not None and expected not in SCHEMAS.values():
         raise TypeError(f"expected must be a schema record type, got {expected!r}")
+    not_json = "payload is not valid JSON"
     try:
         text = data if isinstance(data, str) else str(data, "utf-8")
     except UnicodeDecodeError as error:
         reason = f"not UTF-8 ({error.reason} at byte {error.start})"
-        raise SchemaError(f"payload is not valid JSON: {reason}") from None
+        raise SchemaError(f"{not_json}: {reason}", kind=not_json) from None
     try:
-        obj = json.loads(text)
+        try:
+            obj = orjson.loads(text)
+        except json.JSONDecodeError:  # orjson's is json's: what orjson refuses (NaN, Infinity, lone
+            obj = json.loads(text)  # surrogates, huge numbers) gets the standard library's reading
     except json.JSONDecodeError as error:
-        raise SchemaError(f"payload is not valid JSON: {error.msg} at char {error.pos}") from None
+        raise SchemaError(f"{not_json}: {error.msg} at char {error.pos}", kind=not_json) from None
     except RecursionError:
-        raise SchemaError("payload is not valid JSON: nested too deeply") from None
+        raise SchemaError(f"{not_json}: nested too deeply", kind=not_json) from None
     except ValueError as error:  # e.g. an integer with more digits than Python converts
-        raise SchemaError(f"payload is not valid JSON: {error}") from None
+        raise SchemaError(f"{not_json}: {error}", kind=not_json) from None
     if type(obj) is not dict:
-        raise SchemaError(f"payload must be a JSON object, got {_type_name(obj)}")
+        kind = "payload must be a JSON object"
+        raise SchemaError(f"{kind}, got {_type_name(obj)}", kind=kind)
     try:
         name = obj["schema"]
     except KeyError:
         raise SchemaError("payload has no 'schema' field") from None
     if type(name) is not str:
-        raise SchemaError(f"payload field 'schema' must be a string, got {_type_name(name)}")
+        kind = "payload field 'schema' must be a string"
+        raise SchemaError(f"{kind}, got {_type_name(name)}", kind=kind)
     if expected is not None:
         if name != expected.SCHEMA:
-            raise SchemaError(f"expected schema {expected.SCHEMA!r}, got {name!r}")
+            kind = f"expected schema {expected.SCHEMA!r}"
+            raise SchemaError(f"{kind}, got {name!r}", kind=kind)
         cls = expected
     else:
         try:
             cls = SCHEMAS[name]
         except KeyError:
-            raise SchemaError(f"unknown schema {name!r} (known: {', '.join(sorted(SCHEMAS))})") from None
+            known = ", ".join(sorted(SCHEMAS))
+            raise SchemaError(f"unknown schema {name!r} (known: {known})", kind="unknown schema") from None
     # Build the record from values checked by the same checks as its __post_init__, without checking
     # them twice (a frozen dataclass's __init__ alone costs about as much as json.loads here).
     record = object.__new__(cls)
@@ -547,7 +579,10 @@ def unflatten(cls: type[_RecordT], values: Sequence[Any]) -> _RecordT:
     specs = _record_class(cls)._SPECS
     expected = sum(spec.width or 1 for _, spec in specs)
     if len(values) != expected:
-        raise SchemaError(f"{cls.SCHEMA}: expected {expected} column values, got {len(values)}")
+        raise SchemaError(
+            f"{cls.SCHEMA}: expected {expected} column values, got {len(values)}",
+            kind=f"{cls.SCHEMA}: column count",
+        )
     kwargs: dict[str, Any] = {}
     start = 0
     for name, spec in specs:

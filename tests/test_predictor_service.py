@@ -300,8 +300,8 @@ def test_malformed_samples_are_counted_once_logged_per_kind_and_skipped(
     warnings = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
     assert len(warnings) == 3  # payload is not valid JSON / missing field / wrong key: once each
     assert (
-        "malformed samples {'payload is not valid JSON': 2, 'quav.telemetry/1': 1, 'payload vehicle 1 on key "
-        in (caplog.records[-1].getMessage())
+        "malformed samples {'payload is not valid JSON': 2, \"quav.telemetry/1: missing field 'vehicle'\": 1, "
+        '"payload vehicle differs from the key\'s": 1}' in caplog.records[-1].getMessage()
     )
     forecasts = [schema.decode(p, schema.Forecast) for k, p in published if k == "quav/1/forecast"]
     alerts = [schema.decode(p, schema.Alert) for k, p in published if k == "quav/1/alerts"]
