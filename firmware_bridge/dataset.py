@@ -57,6 +57,7 @@ import numpy as np
 from firmware_bridge.control import ControllerSpecError
 from firmware_bridge.flight import FlightSoftware
 from firmware_bridge.loopback import LoopbackRun, fly_loopback
+from firmware_bridge.simulate import Interrupted, SignalGuard
 from quav_sitl import __version__, options, record, schema
 from quav_sitl.config import ConfigError, InvalidValue
 from quav_sitl.options import build_config
@@ -428,12 +429,24 @@ def _metadata(config: DatasetConfig, variants: Sequence[Variant], vehicle_id: in
 
 
 def main(config: DatasetConfig) -> int:
-    """Fly every variant and write the dataset; 0 on success, 2 on a bad option or unwritable output."""
-    from tqdm import tqdm
+    """Fly every variant and write the dataset; 0 on success, 2 on a bad option or unwritable output.
 
+    SIGINT/SIGTERM stop it within a flight and it exits 0: the flight in the air is dropped, every
+    flight already flown is in the file, whole (its rows are written with signals held)."""
     from quav_sitl.process import setup_logging
 
     setup_logging(config.log_level, name=log.name)
+    with SignalGuard() as guard:
+        try:
+            return _make_dataset(config, guard)
+        except Interrupted as stop:
+            log.info("stopped by %s; %s holds every flight flown before it, whole", stop, config.out)
+            return 0
+
+
+def _make_dataset(config: DatasetConfig, guard: SignalGuard) -> int:
+    from tqdm import tqdm
+
     out = Path(config.out)
     vehicle_id = options.vehicle_id(config.instance)
     try:
@@ -460,7 +473,10 @@ def main(config: DatasetConfig) -> int:
     rows = 0
     metadata = _metadata(config, variants, vehicle_id)
     try:
-        writer = CsvRecordingWriter(out, record.COLUMNS, metadata=metadata, flush_every=config.flush_every)
+        with guard.deferred():  # the header is written whole
+            writer = CsvRecordingWriter(
+                out, record.COLUMNS, metadata=metadata, flush_every=config.flush_every
+            )
     except OSError as exc:
         log.error("cannot write %s: %s", out, exc)
         return 2
@@ -483,10 +499,11 @@ def main(config: DatasetConfig) -> int:
                 log.error("%s", exc)
                 return 2
             flight = flight_rows(run, vehicle_id=vehicle_id)
-            for row in flight:
-                writer.write_row(row)
-            writer.flush()  # a crash leaves whole flights
-            rows += len(flight)
+            with guard.deferred():  # a signal waits until the flight is written: files hold whole flights
+                for row in flight:
+                    writer.write_row(row)
+                writer.flush()  # a crash leaves whole flights
+                rows += len(flight)
             err = np.array([tel.err_norm_m for tel in run.telemetry])
             log.debug(
                 "run %d (%s #%d): %d rows, RMS error %.4f m, max %.4f m, %.1f s wall",

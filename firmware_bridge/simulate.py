@@ -22,13 +22,16 @@ columns (DESIGN.md §6–7) plus ``true_*`` truth columns; saturation counts cov
 from __future__ import annotations
 
 import argparse
+import contextlib
 import enum
 import json
 import logging
 import math
 import os
+import signal
+import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -44,7 +47,13 @@ from quav_sitl.frames import quat_to_euler
 from quav_sitl.options import build_config
 from quav_sitl.params import Setup, load_setup
 from quav_sitl.physics import Plant, PlantState, WrenchCommand, rotor_command_from_controls
-from quav_sitl.recording import CsvRecordingWriter, read_csv_recording, read_npz, write_npz_atomic
+from quav_sitl.recording import (
+    CsvRecordingWriter,
+    read_csv_recording,
+    read_npz,
+    remove_stale_temporaries,
+    write_npz_atomic,
+)
 
 log = logging.getLogger("firmware_bridge.simulate")
 
@@ -164,10 +173,15 @@ class SimResult:
             tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
             tmp.unlink(missing_ok=True)
             meta = json.loads(json.dumps(dict(self.metadata)))
-            with CsvRecordingWriter(tmp, columns, metadata=meta, flush_every=5000) as writer:
-                for k in range(len(self.arrays["t_s"])):
-                    writer.write_row([b[k].item() for b in blocks])
-            os.replace(tmp, path)
+            try:
+                with CsvRecordingWriter(tmp, columns, metadata=meta, flush_every=5000) as writer:
+                    for k in range(len(self.arrays["t_s"])):
+                        writer.write_row([b[k].item() for b in blocks])
+                os.replace(tmp, path)
+            except BaseException:
+                tmp.unlink(missing_ok=True)
+                raise
+            remove_stale_temporaries(path)
         else:
             raise ValueError(f"output must end in .npz or .csv, got '{path.name}'")
         return path
@@ -371,6 +385,51 @@ def simulate(
 # ------------------------------------------------------------------------------------- process shell
 
 
+class Interrupted(BaseException):
+    """SIGINT or SIGTERM arrived during an in-process flight (a BaseException, as KeyboardInterrupt is,
+    so that no ``except Exception`` inside the flight swallows it)."""
+
+
+class SignalGuard:
+    """Turns SIGINT/SIGTERM into `Interrupted` in the main thread, so an in-process flight (which has no
+    stop hook) ends at once. Inside `deferred()` a signal is held until the block ends, so that what the
+    block writes (a run file, a flight's rows) is written whole. Use it as ``with SignalGuard() as g:``;
+    outside the main thread it installs nothing."""
+
+    def __init__(self) -> None:
+        self.signal_name: str | None = None
+        self._deferring = False
+        self._previous: dict[int, Any] = {}
+
+    def __enter__(self) -> SignalGuard:
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._previous[sig] = signal.signal(sig, self._handler)
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+        self._previous.clear()
+
+    def _handler(self, signum: int, _frame: object) -> None:
+        self.signal_name = signal.Signals(signum).name
+        if not self._deferring:
+            raise Interrupted(self.signal_name)
+
+    @contextlib.contextmanager
+    def deferred(self, *, reraise: bool = True) -> Iterator[None]:
+        """Hold SIGINT/SIGTERM while inside; on leaving, raise `Interrupted` if one arrived (with
+        ``reraise=False`` only `signal_name` tells)."""
+        self._deferring = True
+        try:
+            yield
+        finally:
+            self._deferring = False
+        if reraise and self.signal_name is not None:
+            raise Interrupted(self.signal_name)
+
+
 @dataclass(frozen=True)
 class SimulateConfig:
     """`quav simulate`'s options (also readable from ``--config FILE.toml``; ``--set`` keys that are not
@@ -393,6 +452,17 @@ def main(config: SimulateConfig) -> int:
     if config.record_every is not None and config.record_every < 1:
         log.error("record_every must be >= 1, got %d", config.record_every)
         return 2
+    with SignalGuard() as guard:
+        try:
+            return _fly_and_save(config, guard)
+        except Interrupted as stop:
+            # The run is incomplete: nothing is written (a run file appears only whole, DESIGN.md §7).
+            where = f"; nothing written to {config.out}" if config.out else ""
+            log.info("stopped by %s before the run completed%s", stop, where)
+            return 0
+
+
+def _fly_and_save(config: SimulateConfig, guard: SignalGuard) -> int:
     try:
         result = simulate(
             config.scenario,
@@ -405,6 +475,15 @@ def main(config: SimulateConfig) -> int:
     except (ConfigError, ControllerSpecError, ValueError) as exc:
         log.error("%s", exc)
         return 2
+    with guard.deferred(reraise=False):  # the run is complete: a signal now waits until it is written
+        code = _report_and_save(config, result)
+    if guard.signal_name is not None:
+        log.info("stopped by %s after the run completed", guard.signal_name)
+        return 0
+    return code
+
+
+def _report_and_save(config: SimulateConfig, result: SimResult) -> int:
     meta = result.metadata
     err = result.err_norm_m if len(result.err_norm_m) else np.array([np.nan])
     log.info(

@@ -127,12 +127,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _file_sets_listen(config_file: str | None) -> bool:
+    """True if the zenoh config file names its own listen endpoints (zenoh's default for a router is
+    ``tcp/[::]:7447``, every interface, which the stack never uses unasked: DESIGN.md §9)."""
+    if config_file is None:
+        return False
+    try:
+        endpoints = zenoh.Config.from_file(config_file).get_json("listen/endpoints")
+    except (zenoh.ZError, OSError):
+        return False  # the router reports the unreadable file when it opens its session
+    return endpoints != zenoh.Config().get_json("listen/endpoints")
+
+
 def run(args: argparse.Namespace) -> int:
-    """`quav router`: listens on tcp/127.0.0.1:7447 unless --zenoh-listen says otherwise."""
+    """`quav router`: listens on tcp/127.0.0.1:7447 unless --zenoh-listen, ``listen`` in the ``[zenoh]``
+    table of --config, or the zenoh config file's own ``listen/endpoints`` say otherwise."""
     options = build_config(_RouterOptions, args)
+    listen = options.zenoh.listen
+    if not listen and not _file_sets_listen(options.zenoh.config_file):
+        listen = RouterConfig.listen  # a [zenoh] table without `listen` keeps the loopback default
     try:
         config = RouterConfig(
-            listen=options.zenoh.listen,
+            listen=listen,
             config_file=options.zenoh.config_file,
             max_runtime_s=options.max_runtime_s,
             log_level=options.log_level,

@@ -461,7 +461,12 @@ def declare_subscriber_channels(
     session: ZenohSession, key_exprs: Sequence[str], *, capacity: int = 4096
 ) -> ChannelSubscriber:
     """One queue fed by subscribers on every key expression; read (and undeclare) them all through the
-    returned subscriber."""
+    returned subscriber.
+
+    Each key expression's samples arrive in order, but not in order with the others': zenoh-python runs
+    every subscriber's callback in a thread of its own, so a burst on one key can overtake an earlier
+    burst on another (seen in a test: more than 50 telemetry samples ahead of truth published between
+    them, when both were published as fast as possible)."""
     first = declare_subscriber_channel(session, key_exprs[0], capacity=capacity)
     for key_expr in key_exprs[1:]:
         declare_subscriber_channel(session, key_expr, capacity=capacity, joined=first)
