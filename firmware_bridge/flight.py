@@ -37,6 +37,12 @@ __all__ = ["MODE_LOITER", "MODE_MISSION", "FlightSoftware", "Hold"]
 
 AIRBORNE_HEIGHT_M = 0.3  # above this (or moving faster than AIRBORNE_SPEED_MPS) a joining controller holds
 AIRBORNE_SPEED_MPS = 0.5
+# A controller that joins in flight first holds a known thrust this long (about four motor time
+# constants) and measures the vehicle's mass from the specific force it produces: its mass estimate
+# must not start from the configured take-off mass after a payload change (a vehicle that dropped
+# from 3.5 to 0.9 kg was lost within 2 s when it did).
+JOIN_HOLD_S = 0.1
+JOIN_MEASURE_S = 0.04  # the hold's last part, once the rotors have settled, is what is averaged
 
 
 class FlightSoftware:
@@ -82,6 +88,8 @@ class FlightSoftware:
         )
         self._idle = False
         self._join_pending = False  # joined a run in flight; deciding once the estimator is initialised
+        self._join_hold: list[tuple[float, float]] = []  # (thrust held N, specific force m/s²) per tick
+        self.join_mass_kg: float | None = None  # what the hold measured, if anything
         self.sensor_us = {"accel": -1, "gyro": -1, "mag": -1, "baro": -1, "gps": -1}  # last update, sim µs
         self.started = False  # seen the first HIL_SENSOR of this connection's run
         self.tick = 0
@@ -194,7 +202,7 @@ class FlightSoftware:
             self.started = True
             self._join_pending = True
         if self._join_pending:
-            if not self.estimator.initialised:
+            if not self.estimator.initialised or self._holding(imu):
                 return self._await_estimator(imu)
             self._join_pending = False
             self._join_in_flight(est)
@@ -227,13 +235,23 @@ class FlightSoftware:
         self.tick += 1
         return codec.encode_actuators(self.mav, t_us, controls, armed=self.armed)
 
+    def _airborne_by_baro(self, imu: Any) -> bool:
+        return bool(imu.pressure_alt - self.home.alt_m > AIRBORNE_HEIGHT_M)
+
+    def _holding(self, imu: Any) -> bool:
+        """Whether a joining controller is still in its thrust hold (airborne, shorter than JOIN_HOLD_S)."""
+        return self._airborne_by_baro(imu) and len(self._join_hold) < round(JOIN_HOLD_S / self.dt_s)
+
     def _await_estimator(self, imu: Any) -> bytes:
-        """Joining a run in flight, before the estimator has its first GPS fix (at most one GPS period):
-        if the barometer says airborne, hold the nominal hover thrust level; on the ground, motors off."""
-        airborne = imu.pressure_alt - self.home.alt_m > AIRBORNE_HEIGHT_M
+        """Joining a run in flight, before the estimator has its first GPS fix (at most one GPS period)
+        and for at least JOIN_HOLD_S: if the barometer says airborne, hold the nominal hover thrust level
+        and record the specific force it produces (`_measured_mass_kg`); on the ground, motors off."""
+        airborne = self._airborne_by_baro(imu)
         controls = (0.0,) * self.n_motors
         if airborne:
-            controls = self.allocator.allocate(self.commander.hover_thrust_n, (0.0, 0.0, 0.0)).controls
+            allocation = self.allocator.allocate(self.commander.hover_thrust_n, (0.0, 0.0, 0.0))
+            controls = allocation.controls
+            self._join_hold.append((allocation.wrench[0], -imu.zacc))  # FRD: thrust is along -z
         self.counters["ticks_awaiting_estimator"] += 1
         self.tick += 1
         return codec.encode_actuators(self.mav, imu.time_usec, controls, armed=airborne)
@@ -287,9 +305,29 @@ class FlightSoftware:
             yaw_rad=sc.initial.euler_rad[2],
         )  # fmt: skip
 
+    def _measured_mass_kg(self) -> float | None:
+        """The mass the thrust hold shows: thrust / specific force over the hold's last JOIN_MEASURE_S
+        (Newton along the thrust axis, drag neglected); None without a settled hold."""
+        n = max(1, round(JOIN_MEASURE_S / self.dt_s))
+        # each tick's IMU answers the thrust commanded one tick earlier: pair force k with thrust k-1
+        pairs = [(self._join_hold[k - 1][0], self._join_hold[k][1]) for k in range(1, len(self._join_hold))]
+        if len(pairs) < n + 1:
+            return None
+        thrust = sum(t for t, _ in pairs[-n:]) / n
+        force = sum(f for _, f in pairs[-n:]) / n
+        if not (math.isfinite(thrust) and math.isfinite(force)) or force < 1.0:  # falling, not held
+            return None
+        return thrust / force
+
     def _join_in_flight(self, est: Any) -> None:
-        """DESIGN.md §5: a controller started mid-run holds where the vehicle is if it is airborne."""
+        """DESIGN.md §5: a controller started mid-run holds where the vehicle is if it is airborne, with
+        its mass estimate (the SMC's m̂) from the thrust hold rather than the configured take-off mass."""
         self.controller.reset()
+        self.join_mass_kg = self._measured_mass_kg()
+        self._join_hold.clear()
+        set_mass = getattr(self.controller, "set_mass_estimate", None)
+        if self.join_mass_kg is not None and set_mass is not None:
+            set_mass(self.join_mass_kg)
         self.counters["joined_in_flight"] += 1
         v = est.vel_enu_mps
         airborne = est.pos_enu_m[2] > AIRBORNE_HEIGHT_M or math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2) > (

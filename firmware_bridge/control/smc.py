@@ -231,6 +231,13 @@ class SlidingModeController:
         self.attitude.reset()
         self.last_command = ControlCommand(0.0, (0.0, 0.0, 0.0))
 
+    def set_mass_estimate(self, mass_kg: float) -> None:
+        """Start m̂ from a measured mass (a controller joining a flight in progress) instead of
+        ``mass_hat_initial_kg``; projected into [mass_min_kg, mass_max_kg] as eq. 34 keeps it."""
+        gn = self.position.gains
+        if math.isfinite(mass_kg):
+            self.position.m_hat = _clip(mass_kg, gn.mass_min_kg, gn.mass_max_kg)
+
     def update(self, state: VehicleState, reference: ReferencePoint) -> ControlCommand:
         if not inputs_finite(state, reference):  # bad input never reaches the integrators
             self.invalid_inputs += 1
