@@ -58,6 +58,7 @@ RESTART_WINDOW_S = 60.0
 RESTART_BACKOFF_S = 0.5  # before the first restart; doubled per death within the window, at most 5 s
 RESTART_POLICIES = ("stop", "always")
 _POLL_S = 0.05
+_RUN_END_GRACE_S = 2.0  # a controller that exits 0 is done if its plant exits within this
 _ENDPOINT_RE = re.compile(r"^tcp/(?P<host>\[[^\]]+\]|[^:/]+):(?P<port>\d+)$")
 
 _log = logging.getLogger("quav.up")
@@ -445,8 +446,24 @@ def _supervise_with(
     out.write(status_table(config, children))
     out.flush()
 
-    def finished_ok(child: Child) -> bool:  # plants and controllers end after their run
-        return child.kind in ("plant", "controller")
+    plant_of = {c.name: p for c in children for p in children if p.kind == "plant" and c.kind == "controller"
+                and p.name.split("-")[1] == c.name.split("-")[1]}  # fmt: skip
+
+    def finished_ok(child: Child) -> bool:
+        """Plants end (exit 0) after their run; a controller only with its plant's run over: one that
+        exits 0 mid-run (a SIGTERM, a stray Ctrl-C) left its vehicle waiting in lockstep."""
+        if child.kind == "plant":
+            return True
+        plant = plant_of.get(child.name)
+        if child.kind != "controller":
+            return False
+        if plant is None or plant.process is None:
+            return True
+        try:  # at a run's end the two exit together, in either order
+            plant.process.wait(timeout=_RUN_END_GRACE_S)
+        except subprocess.TimeoutExpired:
+            return False
+        return True
 
     plants = [c for c in children if c.kind == "plant"]
     while not stop.wait(_POLL_S * 2):

@@ -468,3 +468,36 @@ def test_deaths_spread_beyond_the_window_are_restarted_without_end(monkeypatch) 
     watcher.start()
     assert _supervise(config, child, stop) == 0
     assert child.restarts >= 2 * up.MAX_RESTARTS
+
+
+@pytest.mark.slow
+def test_a_controller_that_exits_0_mid_run_is_restarted(monkeypatch) -> None:
+    """A SIGTERM'd controller exits 0, but its plant still waits in lockstep: that is a death, not the
+    end of the run (found by the soak: the vehicle was left waiting for good)."""
+    import io
+
+    monkeypatch.setattr(up, "RESTART_BACKOFF_S", 0.01)
+    config = _parse(["--restart", "always", "--no-router"])
+    plant_code = "print('plant listening on tcp', flush=True); import time; time.sleep(60)"
+    plant = up.Child(
+        "plant-1", "plant", [sys.executable, "-c", plant_code], ready_line="plant listening on tcp"
+    )
+    ctrl_code = "print('connected to the plant', flush=True); import time; time.sleep(0.3)"  # then exit 0
+    ctrl = up.Child("controller-1", "controller", [sys.executable, "-c", ctrl_code],
+                    ready_line="connected to the plant")  # fmt: skip
+    stop = threading.Event()
+
+    def stop_after_restarts() -> None:
+        deadline = time.monotonic() + 30
+        while ctrl.restarts < 2 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        stop.set()
+
+    threading.Thread(target=stop_after_restarts, daemon=True).start()
+    try:
+        code = up._supervise_with(
+            config, [plant, ctrl], stop=stop, out=io.StringIO(), log_out=io.StringIO(), tokens=set
+        )
+    finally:
+        up.stop_all([plant, ctrl])
+    assert code == 0 and ctrl.restarts >= 2
