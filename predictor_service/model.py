@@ -4,9 +4,10 @@
 ``(B, H)`` in metres. The normalisation is part of the module, as buffers computed from the training
 part only: inputs are standardised per feature, and the head predicts the change from the last observed
 target in units of the target's training standard deviation (a residual on persistence, so an untrained
-head forecasts persistence). `train_lstm` is the pure training loop (Adam on the MSE, gradient clipping,
-a seeded ``torch.Generator`` for the initial weights and a seeded NumPy generator for the batches); a
-training time limit needs a clock passed in.
+head forecasts persistence). With ``HyperParams.highway``, a linear autoregressive highway on the
+window's targets is added to the head (LSTNet-style; see `LstmNet`). `train_lstm` is the pure training
+loop (Adam on the MSE, gradient clipping, a seeded ``torch.Generator`` for the initial weights and a
+seeded NumPy generator for the batches); a training time limit needs a clock passed in.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ __all__ = [
     "HyperParams",
     "LstmNet",
     "TrainResult",
+    "fit_highway",
     "make_net",
     "predict",
     "train_lstm",
@@ -60,6 +62,9 @@ class HyperParams:
     features: str = "err_norm"
     batch_size: int = 64
     windows_per_epoch: int = 2048
+    # a linear autoregressive highway over the lookback window's targets, added to the head (see LstmNet);
+    # False (the paper's plain LSTM, and every card written before the field existed) has none
+    highway: bool = False
 
     def __post_init__(self) -> None:
         for name, (low, high) in BOUNDS.items():
@@ -75,6 +80,8 @@ class HyperParams:
             raise ValueError(f"features must be one of {', '.join(FEATURE_SETS)}, got {self.features!r}")
         if self.batch_size < 1 or self.windows_per_epoch < 1:
             raise ValueError("batch_size and windows_per_epoch must be >= 1")
+        if not isinstance(self.highway, bool):
+            raise ValueError(f"highway must be true or false, got {self.highway!r}")
 
     @property
     def feature_columns(self) -> tuple[str, ...]:
@@ -82,9 +89,18 @@ class HyperParams:
 
 
 class LstmNet(nn.Module):
-    """Standardise → LSTM (eqs. 12–17) → linear head on the last hidden state → last target + Δ."""
+    """Standardise → LSTM (eqs. 12–17) → linear head on the last hidden state → last target + Δ.
 
-    def __init__(self, *, n_features: int, hidden_size: int, num_layers: int, horizon: int) -> None:
+    With ``ar_order`` p > 0, Δ also has a linear autoregressive "highway" (LSTNet-style): a linear map of
+    the last p standardised target samples (with a bias) added to the head's output, so the net holds
+    the linear AR fit as a special case. `train_lstm` sets it to the least-squares fit and keeps it
+    fixed, and starts the head at zero: training starts from the linear fit and the LSTM learns what
+    the linear fit misses.
+    """
+
+    def __init__(
+        self, *, n_features: int, hidden_size: int, num_layers: int, horizon: int, ar_order: int = 0
+    ) -> None:
         super().__init__()
         # nn.LSTM computes, per layer and step, with [h_{t-1}, x_t] the concatenated input:
         #   f_t = σ(W_f·[h_{t-1}, x_t] + b_f)            (eq. 12)  forget gate
@@ -95,6 +111,8 @@ class LstmNet(nn.Module):
         #   h_t = o_t ⊙ tanh(c_t)                         (eq. 17)  hidden state
         self.lstm = nn.LSTM(n_features, hidden_size, num_layers=num_layers, batch_first=True)
         self.head = nn.Linear(hidden_size, horizon)
+        self.ar_order = ar_order
+        self.highway = nn.Linear(ar_order, horizon) if ar_order > 0 else None
         self.register_buffer("feature_mean", torch.zeros(n_features))
         self.register_buffer("feature_std", torch.ones(n_features))
         self.register_buffer("target_scale", torch.ones(()))
@@ -103,7 +121,10 @@ class LstmNet(nn.Module):
         last = x[:, -1, 0:1]
         z = (x - self.feature_mean) / self.feature_std
         out, _ = self.lstm(z)
-        return last + self.head(out[:, -1, :]) * self.target_scale
+        delta = self.head(out[:, -1, :])
+        if self.highway is not None:
+            delta = delta + self.highway(z[:, -self.ar_order :, 0])
+        return last + delta * self.target_scale
 
     def set_normalisation(self, mean: np.ndarray, std: np.ndarray, target_scale: float) -> None:
         with torch.no_grad():
@@ -119,6 +140,7 @@ def make_net(hp: HyperParams, *, horizon: int, generator: torch.Generator | None
         hidden_size=hp.hidden_size,
         num_layers=hp.num_layers,
         horizon=horizon,
+        ar_order=hp.lookback if hp.highway else 0,
     )
     if generator is not None:
         with torch.no_grad():
@@ -137,6 +159,23 @@ def _normalisation(windows: WindowSet) -> tuple[np.ndarray, np.ndarray, float]:
     std = np.where(std > 1e-9, std, 1.0)
     scale = float(np.std(windows.target))
     return mean, std, scale if scale > 1e-9 else 1.0
+
+
+def fit_highway(net: LstmNet, windows: WindowSet, *, ridge: float = 1e-6) -> None:
+    """Set the highway to the least-squares fit of the change ``(y[t+h] − y[t]) / target_scale`` on the
+    last ``ar_order`` standardised targets and a bias, over ``windows`` (the training windows; a tiny
+    ridge keeps it well posed): the linear AR baseline's fit, in the net's units."""
+    if net.highway is None:
+        raise ValueError("the net has no highway (ar_order = 0)")
+    p = net.ar_order
+    mean, std = float(net.feature_mean[0]), float(net.feature_std[0])
+    lags = (windows.target[windows.input_rows()[:, -p:]] - mean) / std
+    change = (windows.y() - windows.target[windows.origins][:, None]) / float(net.target_scale)
+    a = np.concatenate([lags, np.ones((len(lags), 1))], axis=1)
+    coef = np.linalg.solve(a.T @ a + ridge * len(a) * np.eye(p + 1), a.T @ change)
+    with torch.no_grad():
+        net.highway.weight.copy_(torch.as_tensor(coef[:-1].T, dtype=torch.float32))
+        net.highway.bias.copy_(torch.as_tensor(coef[-1], dtype=torch.float32))
 
 
 @dataclass(frozen=True, eq=False)
@@ -168,7 +207,14 @@ def train_lstm(
     net = make_net(hp, horizon=windows.horizon, generator=generator)
     mean, std, scale = _normalisation(windows)
     net.set_normalisation(mean, std, scale)
-    optimiser = torch.optim.Adam(net.parameters(), lr=hp.learning_rate)
+    if hp.highway:  # start as the linear AR fit, held fixed; the LSTM learns what it misses
+        fit_highway(net, windows)
+        net.highway.requires_grad_(False)
+        with torch.no_grad():
+            net.head.weight.zero_()
+            net.head.bias.zero_()
+    trained = [p for p in net.parameters() if p.requires_grad]
+    optimiser = torch.optim.Adam(trained, lr=hp.learning_rate)
     start = clock() if clock is not None else 0.0
     losses: list[float] = []
     truncated = False
@@ -191,7 +237,7 @@ def train_lstm(
             loss = torch.mean(((net(x) - y) / net.target_scale) ** 2)
             optimiser.zero_grad()
             loss.backward()
-            nn.utils.clip_grad_norm_(net.parameters(), 1.0)
+            nn.utils.clip_grad_norm_(trained, 1.0)
             optimiser.step()
             total += float(loss.detach()) * len(index)
             done += len(index)

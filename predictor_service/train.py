@@ -11,7 +11,8 @@
    PSO (``particles`` × ``iterations``), then random search with as many trained candidates as PSO made.
 4. For each split, every model is trained on the split's whole training part and scored on its
    training and test parts: persistence, the linear AR fit, the default LSTM, the PSO-LSTM (PSO's best
-   hyper-parameters) and the random-search LSTM.
+   hyper-parameters) and the random-search LSTM. With ``highway`` (the default) the two searched LSTMs
+   have the linear AR highway (`model.LstmNet`); the default LSTM stays the paper's plain LSTM.
 5. Writes ``DIR/model/`` (the PSO-LSTM of the paper split, or of the held-out split with
    ``ship_split = "held-out"``: ``model.safetensors`` + ``card.json``),
    ``DIR/report.json``, ``DIR/report.md`` and PNG plots.
@@ -65,6 +66,9 @@ class TrainConfig:
     hidden_size_max: int = 64
     num_layers_max: int = 2
     lookback_max: int = 100
+    # the searched LSTMs (PSO and random search) add a linear AR highway over their lookback window to the
+    # head (model.LstmNet); the default LSTM stays the paper's plain LSTM
+    highway: bool = True
     # whose PSO-LSTM is written to DIR/model: "paper" (trained on every flight's first 70 %) or "held-out"
     # (trained on whole flights: the only one that learns from events at the end of a flight, such as a
     # runaway cut by max_error_m)
@@ -200,6 +204,7 @@ def _pipeline(config: TrainConfig, log: logging.Logger) -> int:
     _check_lengths(splits, search_train, horizon=horizon, validation_fraction=config.validation_fraction)
     base = HyperParams(windows_per_epoch=config.windows_per_epoch)
     space, search_base = _search_space(config, feature_sets, base)
+    search_base = dataclasses.replace(search_base, highway=config.highway)
     search_share = 0.4 * config.budget_s
     candidate_limit = search_share / (config.particles * config.iterations)
     final_limit = 1.5 * candidate_limit

@@ -59,6 +59,43 @@ def test_save_load_forecast_identical(artifact: Path, trained: tuple) -> None:
     assert (artifact / "model.safetensors").stat().st_size < 1_000_000
 
 
+def test_a_highway_model_saves_loads_and_forecasts_identically(tmp_path: Path, trained: tuple) -> None:
+    _, windows = trained
+    hp = HyperParams(hidden_size=8, lookback=12, epochs=1, windows_per_epoch=64, features="err", highway=True)
+    result = train_lstm(windows, hp, seed=0)
+    save_artifact(
+        tmp_path / "hw", result.net, hyper_params=hp, horizon=6, dt_s=0.02, name="pso-lstm", dataset={},
+        metrics={},
+    )  # fmt: skip
+    card = json.loads((tmp_path / "hw" / "card.json").read_text())
+    assert card["hyper_parameters"]["highway"] is True
+    assert card["weights"]["tensors"]["highway.weight"] == [6, 12]
+    x = windows.x()[:40]
+    predictor = Predictor.load(tmp_path / "hw")
+    assert predictor.lookback == 12 and predictor.net.ar_order == 12
+    np.testing.assert_array_equal(predictor.forecast(x), predict(result.net, x))
+
+
+def test_a_card_from_before_the_highway_loads_as_before(artifact: Path, trained: tuple) -> None:
+    """Cards written before ``highway`` existed have no such key: no highway, the same forecasts."""
+    _edit_card(artifact, lambda c: c["hyper_parameters"].pop("highway"))
+    loaded = load_artifact(artifact)
+    assert loaded.net.highway is None and loaded.hyper_params.highway is False
+    result, windows = trained
+    x = windows.x()[:20]
+    np.testing.assert_array_equal(predict(loaded.net, x), predict(result.net, x))
+
+
+def test_a_card_claiming_a_highway_its_weights_lack(artifact: Path) -> None:
+    _edit_card(artifact, lambda c: c["hyper_parameters"].__setitem__("highway", True))
+    with pytest.raises(ArtifactError) as info:
+        load_artifact(artifact)
+    assert str(info.value) == (
+        f"{artifact / 'model.safetensors'}: tensors do not match the card's model: missing highway.bias, "
+        "highway.weight"
+    )
+
+
 def test_forecast_rejects_bad_windows(artifact: Path) -> None:
     predictor = Predictor.load(artifact)
     with pytest.raises(ValueError) as info:
@@ -110,6 +147,10 @@ def test_card_not_json(artifact: Path) -> None:
         (
             lambda c: c["hyper_parameters"].__setitem__("dropout", 0.1),
             "hyper_parameters: unknown key 'dropout'",
+        ),
+        (
+            lambda c: c["hyper_parameters"].__setitem__("highway", "yes"),
+            "hyper_parameters: highway must be true or false, got 'yes'",
         ),
         (
             lambda c: c.__setitem__("features", ["err_norm_m"]),

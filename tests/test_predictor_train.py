@@ -33,6 +33,9 @@ def test_command_line_builds_the_config(tmp_path: Path) -> None:
     assert config.data == ("a.csv", "b")
     assert (config.budget_s, config.seed, config.particles, config.iterations) == (30.0, 4, 3, 2)
     assert (config.horizon_s, config.progress) == (0.5, False)
+    assert config.highway is True  # the searched LSTMs have the AR highway unless told otherwise
+    off = build_config(train.TrainConfig, _parser().parse_args(["--data", "a.csv", "--set", "highway=false"]))
+    assert off.highway is False
 
 
 @pytest.mark.parametrize(
@@ -87,6 +90,12 @@ def test_quav_train_end_to_end(tmp_path: Path) -> None:
             for part in ("train", "test"):
                 assert set(model[part]) >= {"mae", "rmse", "mape", "mase", "n"}
     assert report["search"]["random"]["evaluations"] == report["search"]["pso"]["evaluations"] >= 1
+    hyper = {
+        m["name"]: m["hyper_parameters"]["highway"]
+        for m in report["splits"][0]["models"]
+        if "hyper_parameters" in m
+    }
+    assert hyper == {"lstm-default": False, "pso-lstm": True, "random-lstm": True}
     assert report["horizon"] == 10
     md = (out / "report.md").read_text()
     assert "| pso-lstm | test |" in md and "## held-out split" in md
