@@ -16,7 +16,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import math
 import os
 import platform
 from collections.abc import Mapping
@@ -41,6 +40,8 @@ __all__ = [
 
 FORMAT = "quav.predictor/1"
 CARD_FILE = "card.json"
+MAX_HORIZON = 10_000  # samples: 200 s at 50 Hz
+MAX_DT_S = 3600.0
 WEIGHTS_FILE = "model.safetensors"
 _CARD_KEYS = (
     "format", "name", "hyper_parameters", "features", "horizon", "dt_s", "normalisation", "dataset",
@@ -152,6 +153,8 @@ def _read_card(path: Path) -> dict[str, Any]:
         raise ArtifactError(f"{path}: not UTF-8 text") from None
     except json.JSONDecodeError as error:
         raise ArtifactError(f"{path}: not valid JSON ({error.msg} at line {error.lineno})") from None
+    except RecursionError:
+        raise ArtifactError(f"{path}: not valid JSON (nested too deeply)") from None
     if not isinstance(card, dict):
         raise ArtifactError(f"{path}: the card must be a JSON object")
     if card.get("format") != FORMAT:
@@ -185,12 +188,15 @@ def load_artifact(directory: str | os.PathLike[str]) -> Artifact:
         raise ArtifactError(
             f"{card_path}: features {card['features']} are not the hyper-parameters' set {hp.features!r}"
         )
+    if not isinstance(card.get("name", ""), str):
+        raise ArtifactError(f"{card_path}: name must be a string, got {card['name']!r}")
     horizon = card["horizon"]
-    if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
-        raise ArtifactError(f"{card_path}: horizon must be an integer >= 1, got {horizon!r}")
+    if isinstance(horizon, bool) or not isinstance(horizon, int) or not 1 <= horizon <= MAX_HORIZON:
+        # bounded before the net is built: a huge horizon would allocate gigabytes
+        raise ArtifactError(f"{card_path}: horizon must be an integer in 1..{MAX_HORIZON}, got {horizon!r}")
     dt_s = card["dt_s"]
-    if isinstance(dt_s, bool) or not isinstance(dt_s, int | float) or not dt_s > 0 or not math.isfinite(dt_s):
-        raise ArtifactError(f"{card_path}: dt_s must be a number > 0, got {dt_s!r}")
+    if isinstance(dt_s, bool) or not isinstance(dt_s, int | float) or not 0 < dt_s <= MAX_DT_S:
+        raise ArtifactError(f"{card_path}: dt_s must be a number in (0, {MAX_DT_S:g}] s, got {dt_s!r}")
     weights_card = card["weights"]
     if not isinstance(weights_card, dict) or not isinstance(weights_card.get("sha256"), str):
         raise ArtifactError(f"{card_path}: weights must be an object with a sha256")
@@ -224,6 +230,11 @@ def load_artifact(directory: str | os.PathLike[str]) -> Artifact:
             )
         if tensors[key].dtype != tensor.dtype:
             raise ArtifactError(f"{weights}: tensor '{key}' is {tensors[key].dtype}, expected {tensor.dtype}")
+    for key, tensor in tensors.items():
+        if not bool(torch.isfinite(tensor).all()):  # a NaN weight forecasts NaN for every window
+            raise ArtifactError(f"{weights}: tensor '{key}' holds a NaN or an infinity")
+    if not bool((tensors["feature_std"] > 0).all()) or not float(tensors["target_scale"]) > 0:
+        raise ArtifactError(f"{weights}: the normalisation's scales must be > 0")
     net.load_state_dict(tensors, strict=True)
     net.eval()
     if _normalisation(net) != card["normalisation"]:

@@ -615,6 +615,7 @@ def test_quav_simulate_with_a_bad_scenario_file_exits_2_with_one_error(
 # 3. Model artifacts (predictor_service/artifacts.py: read only here; bugs are xfail'd)
 
 DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "predictor_service" / "models" / "default"
+HIDDEN = json.loads((DEFAULT_MODEL / "card.json").read_text())["hyper_parameters"]["hidden_size"]
 
 
 @pytest.fixture
@@ -720,7 +721,7 @@ WEIGHT_CASES: list[tuple[str, Callable[[], bytes], str]] = [
     ("dtype unknown", lambda: _edited_header(lambda h: h["head.bias"].__setitem__("dtype", "Q7")), "not a safetensors file ("),
     ("a shape that does not fit its bytes", lambda: _edited_header(lambda h: h["head.bias"].__setitem__("shape", [76])), "not a safetensors file ("),
     ("dtype I32, same size", lambda: _edited_header(lambda h: h["head.bias"].__setitem__("dtype", "I32")), "tensor 'head.bias' is torch.int32, expected torch.float32"),
-    ("shape transposed", lambda: _edited_header(lambda h: h["head.weight"].__setitem__("shape", [13, 75])), "tensor 'head.weight' has shape (13, 75), the card's model needs (75, 13)"),
+    ("shape transposed", lambda: _edited_header(lambda h: h["head.weight"].__setitem__("shape", [HIDDEN, 75])), f"tensor 'head.weight' has shape ({HIDDEN}, 75), the card's model needs (75, {HIDDEN})"),
     ("a tensor renamed", lambda: _edited_header(lambda h: h.__setitem__("head.biaz", h.pop("head.bias"))), "tensors do not match the card's model: missing head.bias; unexpected head.biaz"),
     ("a pickle", lambda: pickle.dumps({"head.bias": [0.0] * 75}), "not a safetensors file ("),
 ]  # fmt: skip
@@ -784,11 +785,11 @@ CARD_CASES: list[tuple[str, Callable[[dict[str, Any]], Any], str]] = [
     ("missing normalisation", lambda c: c.pop("normalisation"), "missing key 'normalisation'"),
     ("hidden_size a string", lambda c: c["hyper_parameters"].__setitem__("hidden_size", "13"), "hyper_parameters: hidden_size must be an integer, got '13'"),
     ("hyper_parameters a list", lambda c: c.__setitem__("hyper_parameters", [13]), "hyper_parameters must be an object"),
-    ("horizon a float", lambda c: c.__setitem__("horizon", 75.0), "horizon must be an integer >= 1, got 75.0"),
-    ("horizon true", lambda c: c.__setitem__("horizon", True), "horizon must be an integer >= 1, got True"),
+    ("horizon a float", lambda c: c.__setitem__("horizon", 75.0), "horizon must be an integer in 1..10000, got 75.0"),
+    ("horizon true", lambda c: c.__setitem__("horizon", True), "horizon must be an integer in 1..10000, got True"),
     ("horizon not the weights'", lambda c: c.__setitem__("horizon", 50), ""),
-    ("dt_s NaN", lambda c: c.__setitem__("dt_s", math.nan), "dt_s must be a number > 0, got nan"),
-    ("dt_s Infinity", lambda c: c.__setitem__("dt_s", math.inf), "dt_s must be a number > 0, got inf"),
+    ("dt_s NaN", lambda c: c.__setitem__("dt_s", math.nan), "dt_s must be a number in (0, 3600] s, got nan"),
+    ("dt_s Infinity", lambda c: c.__setitem__("dt_s", math.inf), "dt_s must be a number in (0, 3600] s, got inf"),
     ("features not the set's", lambda c: c.__setitem__("features", ["err_norm_m"]), "features ['err_norm_m'] are not the hyper-parameters' set 'err_tilt'"),
     ("weights without sha256", lambda c: c.__setitem__("weights", {}), "weights must be an object with a sha256"),
     ("normalisation NaN", lambda c: c["normalisation"].__setitem__("target_scale", math.nan), "normalisation differs from the weights' buffers"),
@@ -806,7 +807,8 @@ def test_hand_picked_bad_cards(
     got = _artifact_error(model_dir)
     if what == "horizon not the weights'":
         assert got == (
-            f"{model_dir / 'model.safetensors'}: tensor 'head.weight' has shape (75, 13), the card's model needs (50, 13)"
+            f"{model_dir / 'model.safetensors'}: tensor 'head.weight' has shape (75, {HIDDEN}), "
+            f"the card's model needs (50, {HIDDEN})"
         )
     else:
         assert got == f"{model_dir / 'card.json'}: {message}"
@@ -822,23 +824,11 @@ def test_a_card_that_is_not_text_or_json(model_dir: Path) -> None:
     assert _artifact_error(model_dir) == f"{card}: the card must be a JSON object"
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="artifacts._read_card lets json.loads' RecursionError escape for a deeply nested card.json; "
-    "fix: `except RecursionError: raise ArtifactError(f'{path}: not valid JSON (nested too deeply)')`",
-)
 def test_a_deeply_nested_card_is_an_artifact_error(model_dir: Path) -> None:
     (model_dir / "card.json").write_text("[" * 100_000)
     assert _artifact_error(model_dir) is not None
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="load_artifact builds the net (make_net) from the card's horizon before comparing it with the "
-    "weights: horizon 2**40 raises torch's RuntimeError 'can't allocate memory' (and a horizon of 10**8 "
-    "allocates GBs); fix: compare the card's weights.tensors / the safetensors header shapes with the "
-    "hyper-parameters and horizon before make_net, or bound horizon (e.g. <= 10_000)",
-)
 def test_a_card_horizon_too_large_to_allocate_is_an_artifact_error(model_dir: Path) -> None:
     card = _card(model_dir)
     card["horizon"] = 2**40
@@ -846,12 +836,6 @@ def test_a_card_horizon_too_large_to_allocate_is_an_artifact_error(model_dir: Pa
     assert _artifact_error(model_dir) is not None
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="load_artifact accepts NaN/inf weights (and a zero feature_std): the model then forecasts NaN for "
-    "every window, which the service counts as non-finite and never alerts on; fix: reject tensors that "
-    "are not all finite (`torch.isfinite(t).all()`) and feature_std <= 0 with an ArtifactError",
-)
 def test_non_finite_weights_are_an_artifact_error(model_dir: Path) -> None:
     from safetensors.torch import load_file, save_file
 
@@ -862,14 +846,6 @@ def test_non_finite_weights_are_an_artifact_error(model_dir: Path) -> None:
     assert _artifact_error(model_dir) is not None
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="load_artifact does not type-check the card's name (any JSON value loads; the service "
-    "publishes str() of it as the forecast's model) nor bound dt_s: 1e308 makes horizon_s = 75 * dt_s = inf, "
-    "which schema.Alert rejects inside the service's publish_alert (an uncaught SchemaError: the service "
-    'dies at its first alert) and which service.forecast_payload (orjson) writes as "horizon_s": null '
-    "(every forecast invalid on the wire); fix: require a string name and a finite horizon * dt_s",
-)
 def test_card_name_and_dt_s_are_checked(model_dir: Path) -> None:
     for key, value in (("name", {"x": 1}), ("dt_s", 1e308)):
         shutil.copy(DEFAULT_MODEL / "card.json", model_dir / "card.json")

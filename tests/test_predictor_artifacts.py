@@ -156,8 +156,8 @@ def test_card_not_json(artifact: Path) -> None:
             lambda c: c.__setitem__("features", ["err_norm_m"]),
             "features ['err_norm_m'] are not the hyper-parameters' set 'err'",
         ),
-        (lambda c: c.__setitem__("horizon", 0), "horizon must be an integer >= 1, got 0"),
-        (lambda c: c.__setitem__("dt_s", -1), "dt_s must be a number > 0, got -1"),
+        (lambda c: c.__setitem__("horizon", 0), "horizon must be an integer in 1..10000, got 0"),
+        (lambda c: c.__setitem__("dt_s", -1), "dt_s must be a number in (0, 3600] s, got -1"),
         (
             lambda c: c["normalisation"].__setitem__("target_scale", 9.0),
             "normalisation differs from the weights' buffers",
