@@ -15,9 +15,11 @@ waits for readiness (a bound port, a liveliness token, a first message), never a
   same for every forecast on ``quav/1/forecast``.
 - ``load``: the same while a load process (``--role load``) publishes ``--load-vehicles`` more vehicles
   (2, 3, …) at 50 Hz each, staggered over the 20 ms period, with hover-like noise.
-  ``forecast_vehicles_per_s`` is the predictor's own count of vehicle-forecasts over the wall time from
-  its first to its last batched pass (its exit log line); ``offered_samples_per_s`` is what the load
-  offered, so the two show whether the predictor kept up.
+  ``forecast_vehicles_per_s`` is the predictor's own count of vehicle-forecasts per second while the
+  load is on: its periodic ``stats:`` log lines whose interval lies inside the measurement window
+  (``..._whole_run`` divides its exit line's total by the time from its first to its last pass, the
+  one-vehicle warm-up included); ``offered_samples_per_s`` is what the load offered, so the two show
+  whether the predictor kept up.
 - ``lead``: router, plant (``python -m quav_sitl --scenario alert-ramp --speed max``), controller
   (``python -m firmware_bridge --no-gcs --record``) and predictor. ``alert_lead_time_s`` =
   (first sim time at or after the ramp's start at which the controller's recorded ``err_norm_m`` exceeds
@@ -152,6 +154,28 @@ def _predictor_summary(log: Path) -> dict[str, Any]:
         "subscriber_dropped": int(match.group(5)),
         "publish_dropped": int(match.group(6)),
     }
+
+
+_STATS_RE = re.compile(
+    r"^(\S+ \S+) quav\.predictor INFO stats: (\d+) forecasts in (\d+) passes over ([0-9.]+) s", re.M
+)
+
+
+def _stats_in_window(log: Path, start_wall: float, end_wall: float) -> dict[str, Any]:
+    """The predictor's periodic ``stats:`` lines whose whole interval lies in the measurement window:
+    forecasts a second while the load was on (the exit line's total also counts the warm-up)."""
+    import datetime
+
+    forecasts = passes = 0
+    span = 0.0
+    for stamp, f, p, s in _STATS_RE.findall(log.read_text(errors="replace")):
+        end = datetime.datetime.strptime(stamp, "%Y-%m-%d %H:%M:%S,%f").timestamp()
+        if end - float(s) >= start_wall and end <= end_wall:
+            forecasts, passes, span = forecasts + int(f), passes + int(p), span + float(s)
+    return {
+        "forecasts": forecasts, "passes": passes, "span_s": round(span, 3),
+        "forecasts_per_s": round(forecasts / span, 1) if span else None,
+    }  # fmt: skip
 
 
 # ------------------------------------------------------------------------------------- telemetry
@@ -322,11 +346,16 @@ def _latency(tmp: Path, model: str | None, *, seconds: float, load_vehicles: int
                 probe.forecast_ms.clear()
                 probe.alerts.clear()
                 lookback = _lookback(model)
-                cycle = [HIGH_M] * 6 + [LOW_M] * (lookback + 20)
+                # low long enough for the window to flush the burst and the clear to be confirmed
+                from predictor_service.service import PredictorConfig
+
+                cycle = [HIGH_M] * 6 + [LOW_M] * (lookback + PredictorConfig().clear_consecutive + 20)
                 measure_from = time.perf_counter()
+                window_wall = [time.time(), 0.0]
                 while time.perf_counter() - measure_from < seconds:
                     for err in cycle:
                         tick(err)
+                window_wall[1] = time.time()
                 tail = time.monotonic() + 1.0
                 while time.monotonic() < tail:
                     tick(LOW_M)
@@ -336,6 +365,7 @@ def _latency(tmp: Path, model: str | None, *, seconds: float, load_vehicles: int
                 _stop(load)
             _stop(predictor)
     summary = _predictor_summary(tmp / f"predictor-{tag}.log")
+    summary["in_window"] = _stats_in_window(tmp / f"predictor-{tag}.log", *window_wall)
     alerts_ms = [ms for _, level, ms in probe.alerts if level != "clear"]
     out: dict[str, Any] = {
         **_percentiles(alerts_ms, "raise_ms"),
@@ -615,7 +645,10 @@ def main(*, model: str | None, latency_s: float, load_vehicles: int, lockstep_du
             many = _latency(tmp, model, seconds=latency_s, load_vehicles=load_vehicles)
             result[f"sample_to_alert_ms_p99_{load_vehicles}vehicles"] = many.get("alert_ms_p99")
             summary = many["predictor"]
-            result["forecast_vehicles_per_s"] = round(summary["forecasts"] / summary["span_s"], 1)
+            # while the load is on (the predictor's periodic stats inside the measurement window); the
+            # whole run's figure (warm-up with one vehicle included) beside it
+            result["forecast_vehicles_per_s"] = summary["in_window"]["forecasts_per_s"]
+            result["forecast_vehicles_per_s_whole_run"] = round(summary["forecasts"] / summary["span_s"], 1)
             result[f"latency_{load_vehicles}vehicles"] = many
         if "lead" not in skip:
             lead = _lead(tmp, model, thresholds=thresholds)

@@ -39,6 +39,7 @@ from quav_sitl.zenoh_io import ZenohOptions
 __all__ = ["PredictorConfig", "add_arguments", "main", "run"]
 
 _WAIT_S = 0.05  # how long one wait for a sample lasts before the loop checks its bounds
+STATS_EVERY_S = 10.0  # wall seconds between the "stats:" log lines (forecasts a second, vehicles)
 
 
 def forecast_payload(
@@ -228,6 +229,7 @@ def serve(config: PredictorConfig, *, stop: threading.Event, session: Any, model
     outputs = _Outputs(session, model)
     rejected: Counter[str] = Counter()
     forecasts = passes = failed_passes = 0
+    stats_since_s, stats_forecasts, stats_passes = time.monotonic(), 0, 0
     first_pass_s: float | None = None
     last_pass_s: float | None = None
     started = time.monotonic()
@@ -283,6 +285,15 @@ def serve(config: PredictorConfig, *, stop: threading.Event, session: Any, model
                 passes += 1
                 last_pass_s = time.monotonic()
                 first_pass_s = first_pass_s or last_pass_s
+            if now - stats_since_s >= STATS_EVERY_S:
+                span = now - stats_since_s
+                if forecasts > stats_forecasts:  # quiet while nothing is served
+                    log.info(
+                        "stats: %d forecasts in %d passes over %.3f s (%.0f/s), %d vehicles served",
+                        forecasts - stats_forecasts, passes - stats_passes, span,
+                        (forecasts - stats_forecasts) / span, len(tracker.served),
+                    )  # fmt: skip
+                stats_since_s, stats_forecasts, stats_passes = now, forecasts, passes
             for vehicle in tracker.expire(now, config.vehicle_timeout_s):
                 log.info("vehicle %d silent for %g s: dropped", vehicle, config.vehicle_timeout_s)
                 outputs.drop(vehicle)
