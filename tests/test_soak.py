@@ -13,11 +13,14 @@ Measured, and asserted at the end:
 - every process is up (`quav up` and all 8 children), and `quav up` stops cleanly on SIGINT (exit 0);
 - resident memory: every process that lived more than 2 minutes grew by less than 20 MB from its
   value one minute into its life (`quav up` itself included);
-- lockstep stalls: this process subscribes to ``quav/*/truth``, which each plant publishes at 50 Hz of
-  sim time as it steps. A gap of more than 1 s of wall time in a vehicle's truth is a stall unless it
-  overlaps a deliberate outage: from a fault on that vehicle's plant or controller (or the router, for
-  every vehicle) until the vehicle's truth flows again. The outages' lengths (kill → flying again)
-  are reported per fault kind. The plants' own "lockstep stall" log lines are counted too.
+- lockstep stalls: each controller also sends its MAVLink streams to udpout:127.0.0.1:14540+i, where
+  this process listens; ATTITUDE's ``time_boot_ms`` is sim time, stamped with the kernel's receive
+  time. More than 1 s of wall time without the sim time advancing is a stall unless it overlaps a
+  deliberate outage: a fault on that vehicle's plant or controller until its sim time advances again
+  (their lengths, kill → flying again, are reported per kind). A router or predictor fault excuses
+  nothing. The plants' own "lockstep stall" log lines are counted too;
+- every vehicle is flying at the end (truth on zenoh, which is also how long a router restart leaves
+  a zenoh subscriber blind is measured).
 """
 
 from __future__ import annotations
@@ -50,6 +53,7 @@ VEHICLES = 3
 SPARED = FIRST + 2  # the third vehicle's plant and controller are never killed
 STALL_S = 1.0
 RSS_LIMIT_MB = 20.0
+_SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # Linux; Python's socket module lacks the name
 
 
 def _free_port() -> int:
@@ -96,7 +100,7 @@ def _rss_mb(pid: int) -> float | None:
 class _Truth:
     """Each vehicle's truth samples as (arrival wall time, run_id, sim time), and its last position."""
 
-    samples: dict[int, list[tuple[float, int, float]]] = field(default_factory=dict)
+    samples: dict[int, list[tuple[float, int, float]]] = field(default_factory=dict)  # wall: time.time()
     last_pos: dict[int, list[float]] = field(default_factory=dict)
     lock: threading.Lock = field(default_factory=threading.Lock)
 
@@ -111,17 +115,76 @@ class _Truth:
             self.last_pos[vehicle] = payload["pos_enu_m"]
 
 
-def _flood(sock: socket.socket, seconds: float) -> int:
-    """A ground station on `sock` (a vehicle's udpout target) sending COMMAND_LONG back to the vehicle
-    as fast as it can; the vehicle's address is learnt from what it sent last."""
+class _MavWatch:
+    """The vehicles' MAVLink streams (each controller also sends to udpout:127.0.0.1:14540+i; this
+    process listens there): per vehicle, ATTITUDE's ``time_boot_ms`` (sim time) with the kernel's
+    receive timestamp (SO_TIMESTAMPNS, so this process being starved of CPU delays no timestamp), and
+    the vehicle's address for the flood. Independent of zenoh: a router outage leaves it untouched."""
+
+    def __init__(self, ports: dict[int, int]) -> None:
+        import selectors
+
+        from pymavlink.dialects.v20 import common as mavlink
+
+        self.socks: dict[int, socket.socket] = {}
+        self.parsers = {}
+        self.selector = selectors.DefaultSelector()
+        for vehicle, port in ports.items():
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            sock.bind(("127.0.0.1", port))
+            sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
+            sock.setblocking(False)
+            self.socks[vehicle] = sock
+            parser = mavlink.MAVLink(None)
+            parser.robust_parsing = True
+            self.parsers[vehicle] = parser
+            self.selector.register(sock, selectors.EVENT_READ, vehicle)
+        self.series: dict[int, list[tuple[float, float]]] = {v: [] for v in ports}  # (wall, sim s)
+        self.address: dict[int, tuple[str, int]] = {}
+        self.lock = threading.Lock()
+        self.done = threading.Event()
+        self.t0 = time.time()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        import struct
+
+        while not self.done.is_set():
+            for key, _ in self.selector.select(timeout=0.05):
+                vehicle, sock = key.data, key.fileobj
+                while True:
+                    try:
+                        data, ancdata, _, address = sock.recvmsg(65536, 64)  # type: ignore[union-attr]
+                    except (BlockingIOError, OSError):
+                        break
+                    stamp = time.time()
+                    for level, kind, cdata in ancdata:
+                        if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS:
+                            sec, nsec = struct.unpack("qq", cdata[:16])
+                            stamp = sec + nsec * 1e-9
+                    with self.lock:
+                        self.address[vehicle] = address
+                        for msg in self.parsers[vehicle].parse_buffer(data) or []:
+                            if msg.get_type() == "ATTITUDE":
+                                self.series[vehicle].append((stamp, msg.time_boot_ms / 1000.0))
+
+    def close(self) -> None:
+        self.done.set()
+        self.thread.join(timeout=2.0)
+        for sock in self.socks.values():
+            sock.close()
+
+
+def _flood(watch: _MavWatch, vehicle: int, seconds: float) -> int:
+    """A ground station sending COMMAND_LONG to the vehicle as fast as it can, from the port the vehicle
+    sends to, at the address it sent from last."""
     from pymavlink.dialects.v20 import common as mavlink
 
-    address = None
-    while True:  # drain: the newest datagram's source is the vehicle's link now
-        try:
-            _, address = sock.recvfrom(65536)
-        except BlockingIOError:
-            break
+    with watch.lock:
+        address = watch.address.get(vehicle)
+    sock = watch.socks[vehicle]
     if address is None:
         return 0
     mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
@@ -143,12 +206,7 @@ def test_soak(tmp_path: Path) -> None:
 
     rng = random.Random(int(os.environ.get("QUAV_SOAK_SEED", "1")))
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    gcs_socks = {}  # each vehicle also sends to udpout:127.0.0.1:14540+i: this process listens there
-    for k in range(VEHICLES):
-        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        sock.bind(("127.0.0.1", 14540 + FIRST + k))
-        sock.setblocking(False)
-        gcs_socks[FIRST + k + 1] = sock
+    watch = _MavWatch({FIRST + k + 1: 14540 + FIRST + k for k in range(VEHICLES)})
     argv = ["--vehicles", str(VEHICLES), "--instance", str(FIRST), "--speed", "max", "--restart", "always",
             "--duration", "1000000", "--zenoh-listen", endpoint]  # fmt: skip
     stderr_path = tmp_path / "up.stderr"
@@ -178,17 +236,17 @@ def test_soak(tmp_path: Path) -> None:
                 def read_truth() -> None:
                     while not done.is_set():
                         first = sub.recv(timeout_s=0.05)
-                        now = time.monotonic()
+                        now = time.time()
                         for sample in [first, *sub.drain()] if first is not None else []:
                             truth.on_sample(sample, now)
 
                 reader = threading.Thread(target=read_truth, daemon=True)
                 reader.start()
-                start = time.monotonic()
+                start = time.time()  # wall clock, as the kernel's receive timestamps
                 end = start + MINUTES * 60.0
                 next_fault = start + 20.0  # a quiet first 20 s
                 next_rss = start
-                while (now := time.monotonic()) < end:
+                while (now := time.time()) < end:
                     assert proc.poll() is None, "quav up died"
                     if now >= next_rss:
                         live = _children(proc.pid) | {"up": proc.pid}
@@ -198,8 +256,8 @@ def test_soak(tmp_path: Path) -> None:
                                 rss.setdefault((name, pid), []).append((now, mb))
                         next_rss = now + 5.0
                     if now >= next_fault:
-                        faults.append(_inject(rng, proc.pid, gcs_socks, now))
-                        next_fault = time.monotonic() + rng.uniform(3.0, 7.0)
+                        faults.append(_inject(rng, proc.pid, watch, time.time()))
+                        next_fault = time.time() + rng.uniform(3.0, 7.0)
                     time.sleep(0.05)
                 time.sleep(8.0)  # let the last fault recover before judging the end state
                 final_children = _children(proc.pid)
@@ -215,11 +273,10 @@ def test_soak(tmp_path: Path) -> None:
             except subprocess.TimeoutExpired:
                 os.killpg(proc.pid, signal.SIGKILL)
                 code = proc.wait()
-            for sock in gcs_socks.values():
-                sock.close()
+            watch.close()
     log = stderr_path.read_text(errors="replace")
     stall_lines = [line for line in log.splitlines() if "lockstep stall" in line]
-    summary = _summarise(faults, truth, rss, stall_lines, final_children, final_pos, code, log)
+    summary = _summarise(faults, truth, watch, rss, stall_lines, final_children, final_pos, code, log)
     text = json.dumps(summary, indent=1)
     print(text)
     if os.environ.get("QUAV_SOAK_OUT"):
@@ -229,13 +286,11 @@ def test_soak(tmp_path: Path) -> None:
     assert summary["stalls_outside_outages"] == [], summary["stalls_outside_outages"]
     assert summary["rss_over_limit"] == [], summary["rss_over_limit"]
     assert not [v for v, pos in final_pos.items() if not pos[2] > 0.5], final_pos  # every vehicle flying
-    lags = summary["s_since_last_truth_at_summary"]
+    lags = summary["s_since_last_attitude_at_summary"]
     assert all(lag is not None and lag < 15.0 for lag in lags.values()), lags  # no vehicle stuck at the end
 
 
-def _inject(
-    rng: random.Random, up_pid: int, gcs_socks: dict[int, socket.socket], now: float
-) -> dict[str, object]:
+def _inject(rng: random.Random, up_pid: int, watch: _MavWatch, now: float) -> dict[str, object]:
     children = _children(up_pid)
     spared = {f"plant-{SPARED + 1}", f"controller-{SPARED + 1}"}
     kinds = ["kill-controller", "kill-controller", "term-controller", "kill-plant", "kill-predictor",
@@ -243,9 +298,9 @@ def _inject(
     kind = rng.choice(kinds)
     fault: dict[str, object] = {"t": now, "kind": kind}
     if kind == "flood":
-        vehicle = rng.choice(sorted(gcs_socks))
+        vehicle = rng.choice(sorted(watch.socks))
         fault["vehicle"] = vehicle
-        fault["sent"] = _flood(gcs_socks[vehicle], 2.0)
+        fault["sent"] = _flood(watch, vehicle, 2.0)
         return fault
     role = kind.split("-", 1)[1]
     names = sorted(n for n in children if n.startswith(role) and n not in spared)
@@ -263,13 +318,17 @@ def _inject(
     return fault
 
 
-def _summarise(faults, truth, rss, stall_lines, final_children, final_pos, code, log) -> dict[str, object]:
-    """The soak's figures. A stall: over more than `STALL_S` of wall time between two truth samples of
-    one run, the plant's sim time advanced by less than `_PROGRESS_S` (dropped samples, e.g. while the
-    router is down or this process is starved, advance the sim time and are no stall). A stall is
-    excused when it overlaps an outage: a fault on that vehicle's plant or controller until its sim
-    time advances again."""
+def _summarise(
+    faults, truth, watch, rss, stall_lines, final_children, final_pos, code, log
+) -> dict[str, object]:
+    """The soak's figures. Lockstep progress is read from each vehicle's MAVLink ATTITUDE stream
+    (``time_boot_ms`` is sim time; kernel receive timestamps): a stall is more than `STALL_S` of wall
+    time in which the sim time did not advance (or nothing arrived). It is excused when it overlaps an
+    outage: a fault on that vehicle's plant or controller, until its sim time advances again. A router
+    or predictor fault excuses nothing: zenoh must never hold up flight."""
     vehicles = [FIRST + k + 1 for k in range(VEHICLES)]
+    with watch.lock:
+        series = {v: list(watch.series[v]) for v in vehicles}
     with truth.lock:
         samples = {v: list(truth.samples.get(v, [])) for v in vehicles}
     outages: dict[int, list[tuple[float, float]]] = {v: [] for v in vehicles}
@@ -279,35 +338,41 @@ def _summarise(faults, truth, rss, stall_lines, final_children, final_pos, code,
         if "skipped" in f or kind in ("flood", "kill-predictor", "kill-router"):
             continue
         v, t0 = int(f["vehicle"]), float(f["t"])  # type: ignore[arg-type]
-        back = _flying_again(samples[v], t0)
+        back = _flying_again(series[v], t0)
         outages[v].append((t0, back))
         outage_s.setdefault(kind, []).append(back - t0)
-    blind_s = []  # router kills: how long this process saw no truth at all
+    blind_s = []  # router kills: how long this process saw no truth on zenoh
     for f in faults:
         if f["kind"] == "kill-router":
             t0 = float(f["t"])  # type: ignore[arg-type]
             firsts = [next((a for a, _, _ in samples[v] if a > t0 + 0.3), None) for v in vehicles]
             blind_s.append(max((x - t0 for x in firsts if x is not None), default=float("nan")))
     stalls = []
+    longest_held: dict[int, float] = {}
     for v in vehicles:
-        for (a, run_a, ts_a), (b, run_b, ts_b) in itertools.pairwise(samples[v]):
-            if b - a <= STALL_S or (run_a == run_b and ts_b - ts_a >= _PROGRESS_S):
+        changes = _changes(series[v])
+        for (a, sim_a), (b, sim_b) in itertools.pairwise(changes):
+            if b - a <= STALL_S:
                 continue
-            if not any(t0 - 0.5 <= b and a <= t1 for t0, t1 in outages[v]):
-                stalls.append({"vehicle": v, "wall_gap_s": round(b - a, 3), "sim_advance_s": round(ts_b - ts_a, 3),
-                               "new_run": run_a != run_b})  # fmt: skip
-    ends = {v: round(time.monotonic() - samples[v][-1][0], 1) if samples[v] else None for v in vehicles}
+            if any(t0 - 0.5 <= b and a <= t1 for t0, t1 in outages[v]):
+                continue
+            stalls.append({"vehicle": v, "from_s": round(a - watch.t0, 2), "held_s": round(b - a, 3),
+                           "sim_s": round(sim_a, 3), "new_run": sim_b < sim_a})  # fmt: skip
+        longest_held[v] = round(
+            max((b - a for (a, _), (b, _) in itertools.pairwise(changes)), default=0.0), 3
+        )
+    ends = {v: round(time.time() - series[v][-1][0], 1) if series[v] else None for v in vehicles}
     growth = []
     over = []
-    for (name, pid), series in sorted(rss.items()):
-        t_first = series[0][0]
-        if series[-1][0] - t_first < 120.0:
+    for (name, pid), points in sorted(rss.items()):
+        t_first = points[0][0]
+        if points[-1][0] - t_first < 120.0:
             continue
-        at_minute = next(mb for t, mb in series if t - t_first >= 60.0)
-        grown = series[-1][1] - at_minute
+        at_minute = next(mb for t, mb in points if t - t_first >= 60.0)
+        grown = points[-1][1] - at_minute
         growth.append({"process": name, "pid": pid, "rss_mb_at_1min": round(at_minute, 1),
-                       "rss_mb_end": round(series[-1][1], 1), "growth_mb": round(grown, 1),
-                       "lived_s": round(series[-1][0] - t_first)})  # fmt: skip
+                       "rss_mb_end": round(points[-1][1], 1), "growth_mb": round(grown, 1),
+                       "lived_s": round(points[-1][0] - t_first)})  # fmt: skip
         if grown >= RSS_LIMIT_MB:
             over.append(growth[-1])
     counts: dict[str, int] = {}
@@ -322,10 +387,12 @@ def _summarise(faults, truth, rss, stall_lines, final_children, final_pos, code,
             k: {"n": len(v), "median": round(sorted(v)[len(v) // 2], 2), "max": round(max(v), 2)}
             for k, v in outage_s.items()
         },
-        "router_kill_truth_blind_s": [round(x, 2) for x in blind_s],
+        "router_kill_zenoh_blind_s": [round(x, 2) for x in blind_s],
+        "attitude_samples": {v: len(series[v]) for v in vehicles},
         "truth_samples": {v: len(samples[v]) for v in vehicles},
         "truth_sim_s_seen": {v: round(sum(_runs_sim_s(samples[v])), 1) for v in vehicles},
-        "s_since_last_truth_at_summary": ends,
+        "s_since_last_attitude_at_summary": ends,
+        "longest_sim_hold_s_incl_outages": longest_held,
         "stalls_outside_outages": stalls,
         "plant_stall_log_lines": len(stall_lines),
         "restarts_logged": len(re.findall(r"quav up: restarting", log)),
@@ -338,19 +405,32 @@ def _summarise(faults, truth, rss, stall_lines, final_children, final_pos, code,
     }
 
 
-_PROGRESS_S = 0.1  # sim seconds: five telemetry periods
+def _changes(series: list[tuple[float, float]]) -> list[tuple[float, float]]:
+    """The (wall, sim) points at which the sim time changed, plus the last point."""
+    out: list[tuple[float, float]] = []
+    for wall, sim in series:
+        if not out or sim != out[-1][1]:
+            out.append((wall, sim))
+    if series and out[-1] != series[-1]:
+        out.append(series[-1])
+    return out
 
 
-def _flying_again(samples: list[tuple[float, int, float]], t0: float) -> float:
-    """Wall time at which the vehicle's sim time advanced again after a fault at `t0`: the first sample
-    after `t0` of a new run at t ≥ 0.5 s, or of the same run 0.5 s of sim time past where it was."""
-    before = [(run, ts) for a, run, ts in samples if a <= t0]
+def _flying_again(series: list[tuple[float, float]], t0: float) -> float:
+    """Wall time at which the vehicle's sim time advanced again after a fault at `t0`: 0.5 s of sim time
+    past where it was (or from a new run's start)."""
+    before = [sim for wall, sim in series if wall <= t0]
     if not before:
         return t0
-    run0, ts0 = before[-1]
-    for a, run, ts in samples:
-        if a > t0 and ((run != run0 and ts >= 0.5) or (run == run0 and ts >= ts0 + 0.5)):
-            return a
+    sim0 = before[-1]
+    start = None
+    for wall, sim in series:
+        if wall <= t0:
+            continue
+        if sim < sim0 and start is None:  # a new run (the plant restarted)
+            start = sim
+        if sim >= (start if start is not None else sim0) + 0.5:
+            return wall
     return float("inf")
 
 
