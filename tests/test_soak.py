@@ -315,6 +315,7 @@ def _inject(rng: random.Random, up_pid: int, watch: _MavWatch, now: float) -> di
         os.kill(children[name], sig)
     except ProcessLookupError:
         fault["skipped"] = "gone"
+    fault["t"] = time.time()  # the signal's time (finding the target took a while under load)
     return fault
 
 
@@ -331,6 +332,15 @@ def _summarise(
         series = {v: list(watch.series[v]) for v in vehicles}
     with truth.lock:
         samples = {v: list(truth.samples.get(v, [])) for v in vehicles}
+    changes = {v: _changes(series[v]) for v in vehicles}
+    holds = {  # the wall intervals in which a vehicle's sim time stood still for more than STALL_S
+        v: [
+            (a, b, sim_a, sim_b)
+            for (a, sim_a), (b, sim_b) in itertools.pairwise(changes[v])
+            if b - a > STALL_S
+        ]
+        for v in vehicles
+    }
     outages: dict[int, list[tuple[float, float]]] = {v: [] for v in vehicles}
     outage_s: dict[str, list[float]] = {}
     for f in faults:
@@ -338,7 +348,7 @@ def _summarise(
         if "skipped" in f or kind in ("flood", "kill-predictor", "kill-router"):
             continue
         v, t0 = int(f["vehicle"]), float(f["t"])  # type: ignore[arg-type]
-        back = _flying_again(series[v], t0)
+        back = _flying_again(holds[v], t0)
         outages[v].append((t0, back))
         outage_s.setdefault(kind, []).append(back - t0)
     blind_s = []  # router kills: how long this process saw no truth on zenoh
@@ -350,17 +360,12 @@ def _summarise(
     stalls = []
     longest_held: dict[int, float] = {}
     for v in vehicles:
-        changes = _changes(series[v])
-        for (a, sim_a), (b, sim_b) in itertools.pairwise(changes):
-            if b - a <= STALL_S:
-                continue
+        for a, b, sim_a, sim_b in holds[v]:
             if any(t0 - 0.5 <= b and a <= t1 for t0, t1 in outages[v]):
                 continue
             stalls.append({"vehicle": v, "from_s": round(a - watch.t0, 2), "held_s": round(b - a, 3),
                            "sim_s": round(sim_a, 3), "new_run": sim_b < sim_a})  # fmt: skip
-        longest_held[v] = round(
-            max((b - a for (a, _), (b, _) in itertools.pairwise(changes)), default=0.0), 3
-        )
+        longest_held[v] = round(max((b - a for a, b, _, _ in holds[v]), default=0.0), 3)
     ends = {v: round(time.time() - series[v][-1][0], 1) if series[v] else None for v in vehicles}
     growth = []
     over = []
@@ -416,22 +421,14 @@ def _changes(series: list[tuple[float, float]]) -> list[tuple[float, float]]:
     return out
 
 
-def _flying_again(series: list[tuple[float, float]], t0: float) -> float:
-    """Wall time at which the vehicle's sim time advanced again after a fault at `t0`: 0.5 s of sim time
-    past where it was (or from a new run's start)."""
-    before = [sim for wall, sim in series if wall <= t0]
-    if not before:
-        return t0
-    sim0 = before[-1]
-    start = None
-    for wall, sim in series:
-        if wall <= t0:
-            continue
-        if sim < sim0 and start is None:  # a new run (the plant restarted)
-            start = sim
-        if sim >= (start if start is not None else sim0) + 0.5:
-            return wall
-    return float("inf")
+def _flying_again(holds: list[tuple[float, float, float, float]], t0: float) -> float:
+    """The end of the outage a fault at `t0` caused: the end of the first hold of the vehicle's sim time
+    that began within 2 s of the fault (a restart takes seconds; the hold begins at the kill), or `t0`
+    if none did (the fault stopped nothing)."""
+    for a, b, _, _ in holds:
+        if t0 - 0.5 <= a <= t0 + 2.0:
+            return b
+    return t0
 
 
 def _runs_sim_s(samples: list[tuple[float, int, float]]) -> list[float]:
