@@ -299,6 +299,7 @@ class FlightSoftware:
         self.started = True
         self.counters["runs"] += 1
         self._join_pending = False
+        self._join_hold.clear()
         p = sc.initial.pos_enu_m
         self.commander.start_run(
             autostart=sc.autostart, trajectory=from_params(sc.reference), initial_enu_m=(p[0], p[1], p[2]),

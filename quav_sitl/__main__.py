@@ -5,4 +5,4 @@ import sys
 from quav_sitl.cli import main
 
 if __name__ == "__main__":
-    sys.exit(main(["plant", *sys.argv[1:]]))
+    sys.exit(main(["plant", *sys.argv[1:]], process=True))

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import logging
+import os
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -177,8 +179,27 @@ def subcommand_parser(name: str) -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``quav`` console script."""
+def main(argv: Sequence[str] | None = None, *, process: bool | None = None) -> int:
+    """Entry point of the ``quav`` console script (``process``: this is the whole process, as when
+    ``argv`` is None; see `_exit_if_zenoh_stuck`)."""
+    code = _main(argv)
+    if process if process is not None else argv is None:
+        _exit_if_zenoh_stuck(code)
+    return code
+
+
+def _exit_if_zenoh_stuck(code: int) -> None:
+    """A zenoh session whose close was left running could hold the interpreter's shutdown for many
+    seconds (past the 2 s a process has to stop, DESIGN.md §9): flush and leave at once instead."""
+    zenoh_io = sys.modules.get("quav_sitl.zenoh_io")  # never imported: no session was ever opened
+    if zenoh_io is not None and zenoh_io.close_abandoned():
+        logging.shutdown()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+
+
+def _main(argv: Sequence[str] | None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     top = _top_parser()
     if not argv:

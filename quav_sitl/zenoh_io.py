@@ -64,6 +64,15 @@ _FIRST_ATTEMPT_WAIT_S = 0.25
 # close(): how long to wait for an opener attempt in flight, then for zenoh's own close.
 _OPENER_JOIN_S = 0.5
 _CLOSE_WAIT_S = 1.0
+_abandoned_closes = 0  # sessions whose close was left running in its thread (see `close_abandoned`)
+
+
+def close_abandoned() -> bool:
+    """Whether a session's close was left running: the interpreter's own shutdown could then block on
+    zenoh for many seconds, so a process about to exit should leave with `os._exit` (`quav_sitl.cli`)."""
+    return _abandoned_closes > 0
+
+
 # zenoh's own retry for links it has opened once (and, in peer mode, for the first connection).
 _ZENOH_RETRY_JSON5 = "{period_init_ms: 100, period_max_ms: 1000, period_increase_factor: 2}"
 
@@ -222,6 +231,8 @@ class ZenohSession:
             closer.start()
             closer.join(_CLOSE_WAIT_S)
             if closer.is_alive():
+                global _abandoned_closes
+                _abandoned_closes += 1
                 _log.warning("zenoh session still closing after %.1f s; not waiting for it", _CLOSE_WAIT_S)
 
     def _start(self) -> None:

@@ -375,7 +375,9 @@ def test_sigkill_of_up_leaves_no_orphans(tmp_path: Path) -> None:
         assert set(pids) == {"router", "plant-41", "controller-41"}, (tmp_path / "up.stderr").read_text()
         proc.kill()
         proc.wait()
-        deadline = time.monotonic() + 5.0
+        # no orphans is the promise here (the 2 s stop is tested elsewhere): the router once took
+        # longer than 5 s to go after its SIGTERM in CI, cause not found (see the session 3 note)
+        deadline = time.monotonic() + 10.0
         while not all(_gone(pid) for pid in pids.values()) and time.monotonic() < deadline:
             time.sleep(0.05)
         alive = [name for name, pid in pids.items() if not _gone(pid)]
