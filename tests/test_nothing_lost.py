@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import samples
 import zenoh
 
 from quav_sitl import schema, zenoh_io
@@ -34,24 +35,17 @@ ROOT = Path(__file__).resolve().parents[1]
 EXIT_S = 2.0  # DESIGN.md §9: exit 0 on SIGINT/SIGTERM within 2 s
 WAIT_S = 60.0  # readiness timeouts: generous, the machine is shared (a timeout fails the test)
 QUAV = [sys.executable, "-m", "quav_sitl.cli"]
-TELEMETRY_STEP_US = 20_000  # 50 Hz
+TELEMETRY_STEP_US = samples.TELEMETRY_STEP_US  # 50 Hz
 
 
 # ------------------------------------------------------------------------------------- helpers
 
 
-def _free_port(kind: int = socket.SOCK_STREAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+_free_port = samples.free_port
 
 
 def _wait_until(condition: Callable[[], bool], what: str, timeout_s: float = WAIT_S) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for {what}")
-        time.sleep(0.02)
+    samples.wait_until(condition, what, timeout_s)
 
 
 def _port_accepts(port: int) -> bool:
@@ -147,25 +141,7 @@ def _assert_contiguous(t_us: np.ndarray, *, first: int = 0) -> None:
 # ------------------------------------------------------------------------------------- quav record
 
 
-def _telemetry(vehicle: int, run_id: int, k: int) -> schema.Telemetry:
-    t_us = k * TELEMETRY_STEP_US
-    return schema.Telemetry(
-        vehicle=vehicle, run_id=run_id, seq=k, t_s=t_us / 1e6, t_us=t_us,
-        pos_enu_m=(0.1 * k, 0.0, 2.0), vel_enu_mps=(0.0, 0.0, 0.0), ref_enu_m=(0.0, 0.0, 2.0),
-        err_enu_m=(0.1 * k, 0.0, 0.0), err_norm_m=0.1 * k, euler_rad=(0.0, 0.0, 0.0),
-        euler_cmd_rad=(0.0, 0.0, 0.0), u1_n=34.3, u2_nm=(0.0, 0.0, 0.0), mass_hat_kg=3.5,
-        d_hat_f_n=(0.0, 0.0, 0.0), sigma1=None, sigma2=None, motor_cmd=(0.5, 0.5, 0.5, 0.5),
-        armed=True, mode="AUTO.MISSION", state_source="estimate",
-    )  # fmt: skip
-
-
-def _truth(vehicle: int, run_id: int, k: int) -> schema.Truth:
-    t_us = k * TELEMETRY_STEP_US
-    return schema.Truth(
-        vehicle=vehicle, run_id=run_id, t_s=t_us / 1e6, t_us=t_us, pos_enu_m=(0.1 * k + 0.01, 0.0, 2.0),
-        vel_enu_mps=(0.0, 0.0, 0.0), euler_rad=(0.0, 0.0, 0.0), mass_kg=3.5, d_f_n=(0.0, 0.0, 0.0),
-        d_tau_nm=(0.0, 0.0, 0.0),
-    )  # fmt: skip
+_telemetry, _truth = samples.telemetry, samples.truth
 
 
 RECORDED = 437  # vehicle 1's pairs: two flushes (200, 400) and 37 rows since the last one

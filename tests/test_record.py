@@ -11,30 +11,12 @@ import time
 from pathlib import Path
 
 import pytest
+import samples
 
 from quav_sitl import record, schema
 from quav_sitl.recording import read_csv_recording
 
-
-def _telemetry(vehicle: int, run_id: int, k: int) -> schema.Telemetry:
-    t_us = k * 20_000
-    return schema.Telemetry(
-        vehicle=vehicle, run_id=run_id, seq=k, t_s=t_us / 1e6, t_us=t_us,
-        pos_enu_m=(0.1 * k, 0.0, 2.0), vel_enu_mps=(0.0, 0.0, 0.0), ref_enu_m=(0.0, 0.0, 2.0),
-        err_enu_m=(0.1 * k, 0.0, 0.0), err_norm_m=0.1 * k, euler_rad=(0.0, 0.0, 0.0),
-        euler_cmd_rad=(0.0, 0.0, 0.0), u1_n=34.3, u2_nm=(0.0, 0.0, 0.0), mass_hat_kg=3.5,
-        d_hat_f_n=(0.0, 0.0, 0.0), sigma1=None, sigma2=None, motor_cmd=(0.5, 0.5, 0.5, 0.5),
-        armed=True, mode="AUTO.MISSION", state_source="estimate",
-    )  # fmt: skip
-
-
-def _truth(vehicle: int, run_id: int, k: int) -> schema.Truth:
-    t_us = k * 20_000
-    return schema.Truth(
-        vehicle=vehicle, run_id=run_id, t_s=t_us / 1e6, t_us=t_us, pos_enu_m=(0.1 * k + 0.01, 0.0, 2.0),
-        vel_enu_mps=(0.0, 0.0, 0.0), euler_rad=(0.0, 0.0, 0.0), mass_kg=3.5, d_f_n=(0.0, 0.0, 0.0),
-        d_tau_nm=(0.0, 0.0, 0.0),
-    )  # fmt: skip
+_telemetry, _truth = samples.telemetry, samples.truth
 
 
 def test_columns_are_telemetry_then_prefixed_truth_without_repeated_keys() -> None:

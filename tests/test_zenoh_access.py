@@ -20,6 +20,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
+import samples
 
 from quav_sitl import schema, zenoh_io
 from quav_sitl.options import build_config
@@ -32,18 +33,11 @@ WAIT_S = 30.0
 ROUNDS = 20
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+_free_port = samples.free_port
 
 
 def _wait_until(condition: Callable[[], bool], what: str, timeout_s: float = WAIT_S) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for {what}")
-        time.sleep(0.02)
+    samples.wait_until(condition, what, timeout_s)
 
 
 @pytest.fixture
