@@ -27,7 +27,7 @@ def test_paper_time_varying_smc_steady_state() -> None:
 
     Measured: 0.39 / 0.68 / 1.18 cm (3.5 / 1.8 / 0.9 kg). The last segment cannot reach 1 cm with the
     paper's outer-loop gains: with an exact inner loop and m̂ = m, the point-mass loop alone gives
-    1.35 cm there (d_F of eq. 62 is 0.15 N ≈ 0.17 m/s² at 0.9 kg, rejected only through
+    1.34 cm there (d_F of eq. 62 is 0.15 N ≈ 0.17 m/s² at 0.9 kg, rejected only through
     s/(s² + c1·s + γ1/m) and 1/(s + λ1)); see firmware_bridge/control/README.md.
     """
     result = simulate("paper-time-varying", controller="smc")
