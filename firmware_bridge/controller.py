@@ -289,10 +289,10 @@ def _serve_connection(
 
 def main(config: ControllerConfig, *, stop: threading.Event | None = None) -> int:
     """`quav controller`: fly until SIGINT/SIGTERM, ``stop``, or a bound in the config."""
-    from quav_sitl.process import setup_logging, stop_on_signals
+    from quav_sitl.process import EXIT_DEADLINE_S, setup_logging, stop_on_signals
 
     setup_logging(config.log_level, name="quav.controller")
-    with stop_on_signals(stop) as stopping:
+    with stop_on_signals(stop, exit_deadline_s=EXIT_DEADLINE_S) as stopping:
         if not config.publish_telemetry:
             return fly(config, stop=stopping)
         from quav_sitl import zenoh_io

@@ -329,7 +329,7 @@ def main(config: PredictorConfig, *, stop: threading.Event | None = None) -> int
     """`quav predictor`: serve until SIGINT/SIGTERM, ``stop``, or ``max_runtime_s``."""
     from predictor_service.artifacts import ArtifactError
     from quav_sitl import zenoh_io
-    from quav_sitl.process import setup_logging, stop_on_signals
+    from quav_sitl.process import EXIT_DEADLINE_S, setup_logging, stop_on_signals
 
     log = setup_logging(config.log_level, name="quav.predictor")
     try:
@@ -337,7 +337,10 @@ def main(config: PredictorConfig, *, stop: threading.Event | None = None) -> int
     except ArtifactError as exc:
         log.error("cannot load the model: %s", exc)
         return 1
-    with stop_on_signals(stop) as stopping, zenoh_io.open_session(config.zenoh) as session:
+    with (
+        stop_on_signals(stop, exit_deadline_s=EXIT_DEADLINE_S) as stopping,
+        zenoh_io.open_session(config.zenoh) as session,
+    ):
         return serve(config, stop=stopping, session=session, model=model)
 
 

@@ -87,14 +87,17 @@ def check_payload(key: str, payload: bytes) -> str:
 def main(config: AlertsConfig, *, stop: threading.Event | None = None, out: TextIO | None = None) -> int:
     """Print until SIGINT/SIGTERM, ``stop``, or a bound in the config."""
     from quav_sitl import zenoh_io
-    from quav_sitl.process import setup_logging, stop_on_signals
+    from quav_sitl.process import EXIT_DEADLINE_S, setup_logging, stop_on_signals
 
     out = sys.stdout if out is None else out
     log = setup_logging(config.log_level, name="quav.alerts")
     printed = 0
     skipped: Counter[str] = Counter()  # per kind (`schema.SchemaError.kind`)
     start = last = time.monotonic()
-    with stop_on_signals(stop) as stopping, zenoh_io.open_session(config.zenoh) as session:
+    with (
+        stop_on_signals(stop, exit_deadline_s=EXIT_DEADLINE_S) as stopping,
+        zenoh_io.open_session(config.zenoh) as session,
+    ):
         subscriber = zenoh_io.declare_subscriber_channels(session, list(config.keys()))
         log.info("printing %s", ", ".join(config.keys()))
         while not stopping.is_set():

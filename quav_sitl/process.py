@@ -9,6 +9,11 @@ import sys
 import threading
 from collections.abc import Iterator
 
+# How long a process without unwritten data may take to leave once asked to stop (`stop_on_signals`):
+# its own stop is well under 2 s (a zenoh close is bounded at ~1.5 s); this catches a hang in native
+# teardown, which zenoh has been known to have.
+EXIT_DEADLINE_S = 5.0
+
 
 def setup_logging(level: str, *, name: str) -> logging.Logger:
     """Log to stderr as ``<time> <name> <LEVEL> <message>``; returns the process's logger."""
@@ -22,11 +27,18 @@ def setup_logging(level: str, *, name: str) -> logging.Logger:
 
 
 @contextlib.contextmanager
-def stop_on_signals(stop: threading.Event | None = None) -> Iterator[threading.Event]:
+def stop_on_signals(
+    stop: threading.Event | None = None, *, exit_deadline_s: float | None = None
+) -> Iterator[threading.Event]:
     """Set the returned event on SIGINT or SIGTERM while inside the block.
 
     Handlers are installed only in the main thread (elsewhere, e.g. in tests, the caller sets the
     event itself) and the previous handlers are restored on exit.
+
+    With ``exit_deadline_s``, the first signal also arms a real-time timer whose SIGALRM, left at its
+    default action, ends the process if it is still alive that long after: a bound on shutdown that
+    holds even when the main thread is stuck in native code (zenoh's close or teardown) and no Python
+    code can run. Only for processes that hold no unwritten data.
     """
     stop = stop or threading.Event()
     if threading.current_thread() is not threading.main_thread():
@@ -34,6 +46,9 @@ def stop_on_signals(stop: threading.Event | None = None) -> Iterator[threading.E
         return
 
     def _handler(signum: int, frame: object) -> None:
+        if exit_deadline_s is not None and not stop.is_set():
+            signal.signal(signal.SIGALRM, signal.SIG_DFL)
+            signal.setitimer(signal.ITIMER_REAL, exit_deadline_s)
         stop.set()
 
     previous = {sig: signal.signal(sig, _handler) for sig in (signal.SIGINT, signal.SIGTERM)}

@@ -19,7 +19,7 @@ import zenoh
 
 from quav_sitl.config import ConfigError
 from quav_sitl.options import build_config
-from quav_sitl.process import setup_logging, stop_on_signals
+from quav_sitl.process import EXIT_DEADLINE_S, setup_logging, stop_on_signals
 from quav_sitl.zenoh_io import ZenohOptions, describe_zenoh_error, open_session
 
 __all__ = ["RouterConfig", "add_arguments", "main", "run"]
@@ -61,7 +61,7 @@ def main(config: RouterConfig, *, stop: threading.Event | None = None) -> int:
     """Run the router until `stop` is set, SIGINT/SIGTERM arrives, or `max_runtime_s` passes."""
     setup_logging(config.log_level, name="quav.router")
     deadline = None if config.max_runtime_s is None else time.monotonic() + config.max_runtime_s
-    with stop_on_signals(stop) as stop:
+    with stop_on_signals(stop, exit_deadline_s=EXIT_DEADLINE_S) as stop:
         try:
             session = open_session(config.zenoh_options())
         except zenoh.ZError as exc:

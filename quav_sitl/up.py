@@ -376,13 +376,13 @@ def main(
     log_out: IO[str] | None = None,
 ) -> int:
     """`quav up`: run the stack until SIGINT/SIGTERM, ``stop``, the plants' runs end, or a child dies."""
-    from quav_sitl.process import setup_logging, stop_on_signals
+    from quav_sitl.process import EXIT_DEADLINE_S, setup_logging, stop_on_signals
 
     setup_logging(config.log_level, name="quav.up")
     out = sys.stdout if out is None else out
     log_out = sys.stderr if log_out is None else log_out
     children = plan(config)
-    with stop_on_signals(stop) as stopping:
+    with stop_on_signals(stop, exit_deadline_s=STOP_GRACE_S + EXIT_DEADLINE_S) as stopping:
         try:
             return _supervise(config, children, stop=stopping, out=out, log_out=log_out)
         finally:

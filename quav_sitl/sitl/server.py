@@ -269,10 +269,10 @@ def serve(config: PlantConfig, *, stop: threading.Event, session: Any = None) ->
 
 def main(config: PlantConfig, *, stop: threading.Event | None = None) -> int:
     """`quav plant`: serve until the runs are flown, SIGINT/SIGTERM, or ``stop``."""
-    from quav_sitl.process import setup_logging, stop_on_signals
+    from quav_sitl.process import EXIT_DEADLINE_S, setup_logging, stop_on_signals
 
     setup_logging(config.log_level, name="quav.plant")
-    with stop_on_signals(stop) as stopping:
+    with stop_on_signals(stop, exit_deadline_s=EXIT_DEADLINE_S) as stopping:
         if not config.publish_truth:
             return serve(config, stop=stopping)
         from quav_sitl import zenoh_io
