@@ -67,6 +67,20 @@ def test_contract(spec: str, gains: str, mode: str, rate_hz: int) -> None:
     assert ctrl.update(_hover_state(), ReferencePoint(pos_enu_m=(0.0, 0.0, 1.0))).u1_n < 3.5 * G
 
 
+@pytest.mark.parametrize("spec", SPECS[:3])
+@pytest.mark.parametrize(("gains", "mode", "rate_hz"), SETUPS)
+def test_a_measured_mass_sets_the_hover_thrust_until_reset(spec: str, gains: str, mode: str, rate_hz: int) -> None:
+    """`set_mass_estimate` (a controller joining a flight measures the mass): hover thrust m·g at once;
+    a non-finite mass changes nothing; reset() goes back to the configured mass."""
+    ctrl = _build(spec, gains, mode, rate_hz)
+    ctrl.set_mass_estimate(float("nan"))  # type: ignore[attr-defined]
+    assert ctrl.update(_hover_state(), HOVER_REF).u1_n == pytest.approx(3.5 * G, rel=1e-9)
+    ctrl.set_mass_estimate(0.9)  # type: ignore[attr-defined]
+    assert ctrl.update(_hover_state(), HOVER_REF).u1_n == pytest.approx(0.9 * G, rel=1e-9)
+    ctrl.reset()
+    assert ctrl.update(_hover_state(), HOVER_REF).u1_n == pytest.approx(3.5 * G, rel=1e-9)
+
+
 small = st.floats(-0.5, 0.5)
 vec = st.tuples(st.floats(-5, 5), st.floats(-5, 5), st.floats(-5, 5))
 

@@ -21,26 +21,29 @@ from quav_sitl.sitl.core import SimulatorCore
 HOLD_S = 10.0
 
 
-def _fly_and_rejoin(kill_at_s: float) -> tuple[float, FlightSoftware, np.ndarray]:
+def _fly_and_rejoin(kill_at_s: float, controller: str = "smc") -> tuple[float, FlightSoftware, np.ndarray]:
     """Fly until `kill_at_s`, replace the controller, fly HOLD_S more: (the mass at the join, the new
     controller, its track as rows of t, x, y, z)."""
     setup = load_setup("sitl-time-varying", overrides={"duration_s": kill_at_s + HOLD_S})
     core = SimulatorCore(setup, vehicle_id=1, seed=1)
-    first = FlightSoftware(setup, controller="smc", state_source="estimate", vehicle_id=1)
+    first = FlightSoftware(setup, controller=controller, state_source="estimate", vehicle_id=1)
     loopback.drive(core, first, lambda _: core.t_us / 1e6 >= kill_at_s)  # then the controller dies
     mass_kg = core.truth().mass_kg
-    second = FlightSoftware(setup, controller="smc", state_source="estimate", vehicle_id=1)
+    second = FlightSoftware(setup, controller=controller, state_source="estimate", vehicle_id=1)
     track: list[tuple[float, ...]] = []
     loopback.drive(core, second, lambda _: track.append((core.t_us / 1e6, *core.truth().pos_enu_m)))
     return mass_kg, second, np.array(track)
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("controller", ["smc", "pid", "se3"])
 @pytest.mark.parametrize(("kill_at_s", "mass_kg"), [(25.0, 1.8), (50.0, 0.9)])
 def test_a_controller_joining_after_a_payload_drop_measures_the_mass_and_holds(
-    kill_at_s: float, mass_kg: float
+    kill_at_s: float, mass_kg: float, controller: str
 ) -> None:
-    mass_at_join, second, track = _fly_and_rejoin(kill_at_s)
+    """Every shipped controller flies on the measured mass (`set_mass_estimate`); without it the PID,
+    whose nominal mass is the 3.5 kg take-off mass, strayed 1.01 m at 0.9 kg."""
+    mass_at_join, second, track = _fly_and_rejoin(kill_at_s, controller)
     assert mass_at_join == pytest.approx(mass_kg)
     assert second.counters["joined_in_flight"] == 1
     assert second.join_mass_kg == pytest.approx(mass_kg, rel=0.1)  # thrust hold: T / specific force

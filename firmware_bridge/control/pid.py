@@ -9,7 +9,8 @@ collective thrust is its projection on the current body z, the attitude error is
 (½·vee(R_dᵀR − RᵀR_d)), the rate loop's derivative acts on the measured rate, and both integrators are
 clamped and frozen while disarmed or on the ground. Gains: `quav_sitl.params.PidGains` (tuning in
 README.md). No mass adaptation: the velocity integrator absorbs a wrong m_hover, slowly — that is the
-baseline's honest behaviour under the paper's mass steps.
+baseline's honest behaviour under the paper's mass steps. A controller joining a flight in progress
+flies on the mass it measured instead (`set_mass_estimate`).
 """
 
 from __future__ import annotations
@@ -61,11 +62,18 @@ class CascadedPid:
 
     def reset(self) -> None:
         self.last_command = ControlCommand(0.0, (0.0, 0.0, 0.0))
+        self.measured_mass_kg: float | None = None  # `set_mass_estimate`, until the next reset
         self.vel_int = [0.0, 0.0, 0.0]
         self.rate_int = [0.0, 0.0, 0.0]
         self.prev_rate: tuple[float, float, float] | None = None
         self.prev_vel: tuple[float, float, float] | None = None
         self.acc_filt = [0.0, 0.0, 0.0]
+
+    def set_mass_estimate(self, mass_kg: float) -> None:
+        """Fly on a measured mass (a controller joining a flight in progress) instead of the gains'
+        ``hover_mass_kg``, until the next `reset`; a non-finite or non-positive mass is ignored."""
+        if math.isfinite(mass_kg) and mass_kg > 0.0:
+            self.measured_mass_kg = mass_kg
 
     def update(self, state: VehicleState, reference: ReferencePoint) -> ControlCommand:
         if not inputs_finite(state, reference):  # bad input never reaches the integrators
@@ -95,7 +103,7 @@ class CascadedPid:
                 self.vel_int[i] = clip_abs(self.vel_int[i] + gn.vel_i[i] * ev * dt, gn.vel_i_max_mps2)
             # D on the velocity error's rate: the trajectory's acceleration against the measured one
             acc.append(ad[i] + gn.vel_p[i] * ev + self.vel_int[i] + gn.vel_d[i] * (ad[i] - self.acc_filt[i]))
-        m = gn.hover_mass_kg
+        m = gn.hover_mass_kg if self.measured_mass_kg is None else self.measured_mass_kg
         fx, fy, fz, saturated = limit_tilt(
             m * acc[0], m * acc[1], m * (acc[2] + self.g), gn.tilt_max_rad, 0.05 * m * self.g
         )

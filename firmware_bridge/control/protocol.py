@@ -7,7 +7,10 @@ controller, a user's own class loaded by import path) is constructed by the harn
 
 and then driven once per control tick with ``update(state, reference) -> ControlCommand``. ``reset()``
 forgets all internal state (integrators, adaptive estimates, differentiators) so that the next
-``update`` behaves like the first one of a fresh instance.
+``update`` behaves like the first one of a fresh instance. Optionally, ``set_mass_estimate(mass_kg)``
+makes it fly on a measured mass until the next ``reset()``: a controller that joins a flight in
+progress measures the mass while it holds hover thrust (`firmware_bridge.flight`) and calls it if the
+class has it. The shipped three do.
 
 All vectors are plain tuples of floats (the hot path is scalar Python: NumPy on 3-element arrays
 costs microseconds per call). Frames: ENU world, FLU body, ZYX Euler angles (DESIGN.md §2).

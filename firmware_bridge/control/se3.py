@@ -58,8 +58,15 @@ class GeometricSe3:
 
     def reset(self) -> None:
         self.last_command = ControlCommand(0.0, (0.0, 0.0, 0.0))
+        self.measured_mass_kg: float | None = None  # `set_mass_estimate`, until the next reset
         self.pos_int = [0.0, 0.0, 0.0]
         self.att_int = [0.0, 0.0, 0.0]
+
+    def set_mass_estimate(self, mass_kg: float) -> None:
+        """Fly on a measured mass (a controller joining a flight in progress) instead of the gains'
+        ``mass_kg``, until the next `reset`; a non-finite or non-positive mass is ignored."""
+        if math.isfinite(mass_kg) and mass_kg > 0.0:
+            self.measured_mass_kg = mass_kg
 
     def update(self, state: VehicleState, reference: ReferencePoint) -> ControlCommand:
         if not inputs_finite(state, reference):  # bad input never reaches the integrators
@@ -87,7 +94,7 @@ class GeometricSe3:
             if integrate:
                 self.pos_int[i] = clip_abs(self.pos_int[i] + gn.k_i[i] * ex * dt, gn.i_max_mps2)
             acc.append(-gn.k_x[i] * ex - gn.k_v[i] * ev - self.pos_int[i] + ad[i])
-        m = gn.mass_kg
+        m = gn.mass_kg if self.measured_mass_kg is None else self.measured_mass_kg
         fx, fy, fz, saturated = limit_tilt(
             m * acc[0], m * acc[1], m * (acc[2] + g), gn.tilt_max_rad, 0.05 * m * g
         )
