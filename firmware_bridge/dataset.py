@@ -57,7 +57,6 @@ import numpy as np
 from firmware_bridge.control import ControllerSpecError
 from firmware_bridge.flight import FlightSoftware
 from firmware_bridge.loopback import LoopbackRun, fly_loopback
-from firmware_bridge.simulate import Interrupted, SignalGuard
 from quav_sitl import __version__, options, record, schema
 from quav_sitl.config import ConfigError, InvalidValue
 from quav_sitl.options import build_config
@@ -71,6 +70,7 @@ from quav_sitl.params import (
     SinusoidDisturbance,
     load_setup,
 )
+from quav_sitl.process import Interrupted, SignalGuard
 from quav_sitl.recording import CsvRecordingWriter
 
 log = logging.getLogger("firmware_bridge.dataset")

@@ -22,16 +22,13 @@ columns (DESIGN.md §6–7) plus ``true_*`` truth columns; saturation counts cov
 from __future__ import annotations
 
 import argparse
-import contextlib
 import enum
 import json
 import logging
 import math
 import os
-import signal
-import threading
 import time
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -47,6 +44,7 @@ from quav_sitl.frames import quat_to_euler
 from quav_sitl.options import build_config
 from quav_sitl.params import Setup, load_setup
 from quav_sitl.physics import Plant, PlantState, WrenchCommand, rotor_command_from_controls
+from quav_sitl.process import Interrupted, SignalGuard
 from quav_sitl.recording import (
     CsvRecordingWriter,
     read_csv_recording,
@@ -383,51 +381,6 @@ def simulate(
 
 
 # ------------------------------------------------------------------------------------- process shell
-
-
-class Interrupted(BaseException):
-    """SIGINT or SIGTERM arrived during an in-process flight (a BaseException, as KeyboardInterrupt is,
-    so that no ``except Exception`` inside the flight swallows it)."""
-
-
-class SignalGuard:
-    """Turns SIGINT/SIGTERM into `Interrupted` in the main thread, so an in-process flight (which has no
-    stop hook) ends at once. Inside `deferred()` a signal is held until the block ends, so that what the
-    block writes (a run file, a flight's rows) is written whole. Use it as ``with SignalGuard() as g:``;
-    outside the main thread it installs nothing."""
-
-    def __init__(self) -> None:
-        self.signal_name: str | None = None
-        self._deferring = False
-        self._previous: dict[int, Any] = {}
-
-    def __enter__(self) -> SignalGuard:
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                self._previous[sig] = signal.signal(sig, self._handler)
-        return self
-
-    def __exit__(self, *_exc: object) -> None:
-        for sig, handler in self._previous.items():
-            signal.signal(sig, handler)
-        self._previous.clear()
-
-    def _handler(self, signum: int, _frame: object) -> None:
-        self.signal_name = signal.Signals(signum).name
-        if not self._deferring:
-            raise Interrupted(self.signal_name)
-
-    @contextlib.contextmanager
-    def deferred(self, *, reraise: bool = True) -> Iterator[None]:
-        """Hold SIGINT/SIGTERM while inside; on leaving, raise `Interrupted` if one arrived (with
-        ``reraise=False`` only `signal_name` tells)."""
-        self._deferring = True
-        try:
-            yield
-        finally:
-            self._deferring = False
-        if reraise and self.signal_name is not None:
-            raise Interrupted(self.signal_name)
 
 
 @dataclass(frozen=True)

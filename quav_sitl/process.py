@@ -1,4 +1,5 @@
-"""The shell every process shares: logging, and stopping cleanly on SIGINT/SIGTERM."""
+"""The shell every process shares: logging, and stopping cleanly on SIGINT/SIGTERM (`stop_on_signals`
+for a loop that polls a stop event, `SignalGuard` for in-process work that has no stop hook)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import signal
 import sys
 import threading
 from collections.abc import Iterator
+from typing import Any
 
 # How long a process without unwritten data may take to leave once asked to stop (`stop_on_signals`):
 # its own stop is well under 2 s (a zenoh close is bounded at ~1.5 s); this catches a hang in native
@@ -57,3 +59,48 @@ def stop_on_signals(
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+
+
+class Interrupted(BaseException):
+    """SIGINT or SIGTERM arrived during an in-process flight (a BaseException, as KeyboardInterrupt is,
+    so that no ``except Exception`` inside the flight swallows it)."""
+
+
+class SignalGuard:
+    """Turns SIGINT/SIGTERM into `Interrupted` in the main thread, so an in-process flight (which has no
+    stop hook) ends at once. Inside `deferred()` a signal is held until the block ends, so that what the
+    block writes (a run file, a flight's rows) is written whole. Use it as ``with SignalGuard() as g:``;
+    outside the main thread it installs nothing."""
+
+    def __init__(self) -> None:
+        self.signal_name: str | None = None
+        self._deferring = False
+        self._previous: dict[int, Any] = {}
+
+    def __enter__(self) -> SignalGuard:
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._previous[sig] = signal.signal(sig, self._handler)
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+        self._previous.clear()
+
+    def _handler(self, signum: int, _frame: object) -> None:
+        self.signal_name = signal.Signals(signum).name
+        if not self._deferring:
+            raise Interrupted(self.signal_name)
+
+    @contextlib.contextmanager
+    def deferred(self, *, reraise: bool = True) -> Iterator[None]:
+        """Hold SIGINT/SIGTERM while inside; on leaving, raise `Interrupted` if one arrived (with
+        ``reraise=False`` only `signal_name` tells)."""
+        self._deferring = True
+        try:
+            yield
+        finally:
+            self._deferring = False
+        if reraise and self.signal_name is not None:
+            raise Interrupted(self.signal_name)
