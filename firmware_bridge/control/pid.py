@@ -29,13 +29,18 @@ from firmware_bridge.control.attitude_model import (
     rt_times,
     w_t_times,
 )
-from firmware_bridge.control.protocol import ControlCommand, ReferencePoint, VehicleState, inputs_finite
+from firmware_bridge.control.protocol import (
+    ControlCommand,
+    FiniteInputsGuard,
+    ReferencePoint,
+    VehicleState,
+)
 from quav_sitl.params import ControllerGains, Mode, Vehicle
 
 ACC_FILTER_S = 0.02  # time constant of the measured-acceleration low-pass (D term)
 
 
-class CascadedPid:
+class CascadedPid(FiniteInputsGuard):
     name = "pid"
 
     def __init__(
@@ -74,13 +79,6 @@ class CascadedPid:
         ``hover_mass_kg``, until the next `reset`; a non-finite or non-positive mass is ignored."""
         if math.isfinite(mass_kg) and mass_kg > 0.0:
             self.measured_mass_kg = mass_kg
-
-    def update(self, state: VehicleState, reference: ReferencePoint) -> ControlCommand:
-        if not inputs_finite(state, reference):  # bad input never reaches the integrators
-            self.invalid_inputs += 1
-            return self.last_command
-        self.last_command = self._update(state, reference)
-        return self.last_command
 
     def _update(self, state: VehicleState, reference: ReferencePoint) -> ControlCommand:
         gn, dt = self.gains, self.dt_s

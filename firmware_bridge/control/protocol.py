@@ -98,6 +98,25 @@ def inputs_finite(state: VehicleState, reference: ReferencePoint) -> bool:
     return total - total == 0.0
 
 
+class FiniteInputsGuard:
+    """The shell of the shipped controllers' ``update``: a tick with a non-finite input is counted in
+    ``invalid_inputs`` and answered with the last command (zero before the first), so bad input never
+    reaches the integrators; every other tick goes to ``_update``."""
+
+    invalid_inputs: int
+    last_command: ControlCommand
+
+    def update(self, state: VehicleState, reference: ReferencePoint) -> ControlCommand:
+        if not inputs_finite(state, reference):
+            self.invalid_inputs += 1
+            return self.last_command
+        self.last_command = self._update(state, reference)
+        return self.last_command
+
+    def _update(self, state: VehicleState, reference: ReferencePoint) -> ControlCommand:
+        raise NotImplementedError
+
+
 @runtime_checkable
 class Controller(Protocol):
     """One control law. Pure: no clocks, sockets, files or globals; the time step is ``1/rate_hz``."""

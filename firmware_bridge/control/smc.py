@@ -26,7 +26,13 @@ import math
 
 from firmware_bridge.control.attitude_model import c_times_rate, j_times, w_inv_t_times, wrap_pi
 from firmware_bridge.control.differentiator import FiniteTimeDifferentiator
-from firmware_bridge.control.protocol import ControlCommand, ReferencePoint, Vec3, VehicleState, inputs_finite
+from firmware_bridge.control.protocol import (
+    ControlCommand,
+    FiniteInputsGuard,
+    ReferencePoint,
+    Vec3,
+    VehicleState,
+)
 from quav_sitl.params import ControllerGains, Mode, SmcGains, Vehicle
 
 
@@ -200,7 +206,7 @@ class AttitudeLoop:
         return w_inv_t_times(phi, theta, u2), u2, (s1, s2, s3)
 
 
-class SlidingModeController:
+class SlidingModeController(FiniteInputsGuard):
     """The dual-loop adaptive SMC behind the `Controller` Protocol."""
 
     name = "smc"
@@ -237,13 +243,6 @@ class SlidingModeController:
         gn = self.position.gains
         if math.isfinite(mass_kg):
             self.position.m_hat = _clip(mass_kg, gn.mass_min_kg, gn.mass_max_kg)
-
-    def update(self, state: VehicleState, reference: ReferencePoint) -> ControlCommand:
-        if not inputs_finite(state, reference):  # bad input never reaches the integrators
-            self.invalid_inputs += 1
-            return self.last_command
-        self.last_command = self._update(state, reference)
-        return self.last_command
 
     def _update(self, state: VehicleState, reference: ReferencePoint) -> ControlCommand:
         if not state.armed:
