@@ -559,16 +559,18 @@ def test_quav_record_writes_only_valid_rows_and_counts_the_rest_by_kind(
     assert recorder.stop() == 0
     rec = read_csv_recording(path)
     # every valid sample written exactly once, nothing else: (a 1 MB payload on one topic can delay it past
-    # the join window, and then the two halves of a t_us are written as two rows)
+    # the join window; then the late half goes to the run's late file, so both files are read)
     # (the readiness samples published before the recorder subscribed are not in the file)
     # (and the last ones, still queued at SIGINT, may not be)
-    seq = sorted(rec.data["seq"][~np.isnan(rec.data["seq"])])
+    late_path = path.with_name(path.stem + ".late.csv")
+    parts = [rec, read_csv_recording(late_path)] if late_path.exists() else [rec]
+    seq = sorted(x for part in parts for x in part.data["seq"][~np.isnan(part.data["seq"])])
     assert seq[0] < ready and seq[-1] >= target and seq == list(range(int(seq[0]), int(seq[-1]) + 1))
-    true_t_us = sorted(rec.data["t_us"][~np.isnan(rec.data["true_mass_kg"])])
+    true_t_us = sorted(x for part in parts for x in part.data["t_us"][~np.isnan(part.data["true_mass_kg"])])
     assert true_t_us[0] < 20_000 * ready and true_t_us[-1] >= 20_000 * target
     assert true_t_us == list(range(int(true_t_us[0]), int(true_t_us[-1]) + 1, 20_000))
-    assert len(rec) <= 2 * k
-    assert not any(np.isinf(a).any() for a in rec.data.values() if a.dtype.kind == "f")  # NaN: an empty cell
+    assert sum(len(part) for part in parts) <= 2 * k
+    assert not any(np.isinf(a).any() for part in parts for a in part.data.values() if a.dtype.kind == "f")
     err = recorder.stderr()
     counts = _final_counts(err, r"rejected samples: (\{.*\})")
     assert sum(counts.values()) == len(junk_tel) + len(junk_tru) + len(flood)

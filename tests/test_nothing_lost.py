@@ -151,8 +151,8 @@ SENTINEL = 200  # vehicle 2's pairs, published after vehicle 1's
 def _publish_pairs(publishers: dict[str, zenoh.Publisher], vehicle: int, run_id: int, ks: range) -> None:
     """Telemetry and truth for each k. Paced at about 2 ms a pair: zenoh-python runs each subscriber's
     callback in its own thread, so the recorder's telemetry and truth subscribers may take a burst in
-    different orders, and a row whose partner comes more than `join_window` (50) samples later is
-    written in two halves."""
+    different orders, and a sample whose partner's row was written more than `join_window` (50) samples
+    earlier goes to the run's late file."""
     for k in ks:
         publishers["telemetry"].put(schema.encode(_telemetry(vehicle, run_id, k)))
         publishers["truth"].put(schema.encode(_truth(vehicle, run_id, k)))
@@ -160,12 +160,17 @@ def _publish_pairs(publishers: dict[str, zenoh.Publisher], vehicle: int, run_id:
 
 
 def _sides(path: Path) -> tuple[list[int], list[int]]:
-    """The k of every telemetry sample and of every truth sample in a `quav record` file, sorted."""
-    rec = read_csv_recording(path)
-    k = (rec.data["t_us"] // TELEMETRY_STEP_US).astype(int)
-    telemetry = sorted(k[~np.isnan(rec.data["seq"].astype(float))].tolist())
-    truth = sorted(k[~np.isnan(rec.data["true_mass_kg"])].tolist())
-    return telemetry, truth
+    """The k of every telemetry sample and of every truth sample in a `quav record` file and its late
+    file (if any), sorted."""
+    telemetry: list[int] = []
+    truth: list[int] = []
+    late = path.with_name(path.stem + ".late.csv")
+    for part in (path, late) if late.exists() else (path,):
+        rec = read_csv_recording(part)
+        k = (rec.data["t_us"] // TELEMETRY_STEP_US).astype(int)
+        telemetry += k[~np.isnan(rec.data["seq"].astype(float))].tolist()
+        truth += k[~np.isnan(rec.data["true_mass_kg"])].tolist()
+    return sorted(telemetry), sorted(truth)
 
 
 @contextlib.contextmanager
