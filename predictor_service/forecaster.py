@@ -69,7 +69,8 @@ class Predictor:
         return self.horizon * self.dt_s
 
     def forecast(self, windows: np.ndarray) -> np.ndarray:
-        """``(B, lookback, F)`` (or ``(B, lookback)`` for one feature) → ``(B, horizon)``."""
+        """``(B, lookback, F)`` (or ``(B, lookback)`` for one feature) → ``(B, horizon)``, at least 0: the
+        target is the norm ‖P − P_d‖ (DESIGN.md §3 item 15), and a linear head can dip below it."""
         x = np.asarray(windows, dtype=np.float32)
         if x.ndim == 2 and len(self.features) == 1:
             x = x[:, :, None]
@@ -79,4 +80,5 @@ class Predictor:
         if not np.all(np.isfinite(x)):
             raise ValueError("windows must be finite (no NaN or inf)")
         with torch.inference_mode():
-            return self.net(torch.from_numpy(np.ascontiguousarray(x))).numpy().astype(np.float64)
+            out = self.net(torch.from_numpy(np.ascontiguousarray(x))).numpy().astype(np.float64)
+        return np.maximum(out, 0.0)

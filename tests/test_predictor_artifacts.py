@@ -46,7 +46,7 @@ def artifact(tmp_path: Path, trained: tuple) -> Path:
 def test_save_load_forecast_identical(artifact: Path, trained: tuple) -> None:
     result, windows = trained
     x = windows.x()[:50]
-    expected = predict(result.net, x)
+    expected = np.maximum(predict(result.net, x), 0.0)  # forecasts are clipped at 0: the target is a norm
     predictor = Predictor.load(artifact)
     assert (predictor.lookback, predictor.features, predictor.horizon, predictor.dt_s) == (
         12, HP.feature_columns, 6, 0.02,

@@ -455,3 +455,19 @@ def test_alerts_command_line_and_line_format() -> None:
         alerts_cli.format_line(b"[1]")
     with pytest.raises(ValueError):
         alerts_cli.format_line(b"{not json")
+
+
+def test_forecasts_are_never_negative_the_target_is_a_norm() -> None:
+    """A window of a vehicle settling to zero error made the shipped model's linear head dip below 0."""
+    import torch
+
+    from predictor_service.forecaster import Predictor
+
+    predictor = Predictor.load_default()
+    windows = np.zeros((2, predictor.lookback, len(predictor.features)))
+    windows[1, :, 0] = np.linspace(0.05, 0.0, predictor.lookback)
+    with torch.inference_mode():
+        raw = predictor.net(torch.from_numpy(windows.astype(np.float32))).numpy()
+    assert raw.min() < 0.0  # what the network alone gives here
+    forecast = predictor.forecast(windows)
+    assert forecast.min() == 0.0 and np.array_equal(forecast[raw > 0], raw[raw > 0].astype(np.float64))
