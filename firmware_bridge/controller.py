@@ -297,13 +297,9 @@ def main(config: ControllerConfig, *, stop: threading.Event | None = None) -> in
             return fly(config, stop=stopping)
         from quav_sitl import zenoh_io
 
-        with zenoh_io.open_session(config.zenoh) as session:
-            key = zenoh_io.alive_key(config.vehicle_id, "controller")
-            token = zenoh_io.declare_liveliness_token(session, key)
-            try:
-                return fly(config, stop=stopping, session=session)
-            finally:
-                token.undeclare()
+        key = zenoh_io.alive_key(config.vehicle_id, "controller")
+        with zenoh_io.alive_session(config.zenoh, key) as session:
+            return fly(config, stop=stopping, session=session)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

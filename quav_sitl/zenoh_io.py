@@ -15,12 +15,13 @@ default). While the session is not open, `put` drops at once.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import queue
 import re
 import threading
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from typing import Self
 
@@ -36,6 +37,7 @@ __all__ = [
     "alerts_key",
     "alive_key",
     "alive_keys",
+    "alive_session",
     "build_config",
     "declare_liveliness_token",
     "declare_publisher",
@@ -489,6 +491,18 @@ def declare_liveliness_token(session: ZenohSession, key: str) -> LivelinessToken
     token = LivelinessTokenHandle(session, _checked_key(key))
     session._register(token)
     return token
+
+
+@contextlib.contextmanager
+def alive_session(options: ZenohOptions, key: str) -> Iterator[ZenohSession]:
+    """A session that holds a liveliness token on `key` while inside (a process's `alive_key`): the
+    token goes first on the way out, then the session closes."""
+    with open_session(options) as session:
+        token = declare_liveliness_token(session, key)
+        try:
+            yield session
+        finally:
+            token.undeclare()
 
 
 def alive_keys(

@@ -277,12 +277,8 @@ def main(config: PlantConfig, *, stop: threading.Event | None = None) -> int:
             return serve(config, stop=stopping)
         from quav_sitl import zenoh_io
 
-        with zenoh_io.open_session(config.zenoh) as session:
-            token = zenoh_io.declare_liveliness_token(session, zenoh_io.alive_key(config.vehicle_id, "plant"))
-            try:
-                return serve(config, stop=stopping, session=session)
-            finally:
-                token.undeclare()
+        with zenoh_io.alive_session(config.zenoh, zenoh_io.alive_key(config.vehicle_id, "plant")) as session:
+            return serve(config, stop=stopping, session=session)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
