@@ -7,6 +7,7 @@ the same bytes out, the same messages and rejection counts in, whatever the stre
 
 from __future__ import annotations
 
+import itertools
 import math
 import struct
 
@@ -174,7 +175,7 @@ def _reference(chunks: list[bytes]) -> tuple[list[tuple], dict[str, int]]:
 def test_the_parser_decodes_any_stream_as_pymavlink_does(stream, cuts) -> None:
     data = b"".join(stream)
     bounds = sorted({0, len(data), *(c for c in cuts if c < len(data))})
-    chunks = [data[a:b] for a, b in zip(bounds, bounds[1:], strict=False)]
+    chunks = [data[a:b] for a, b in itertools.pairwise(bounds)]
     parser = codec.Parser.create()
     got = [_summary(m) for chunk in chunks for m in parser.feed(chunk)]
     want, rejected = _reference(chunks)
