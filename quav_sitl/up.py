@@ -20,11 +20,22 @@ always`` the child is started again (with a back-off; a child that dies `MAX_RES
 controller joins the run in flight and holds position (DESIGN.md §5), a restarted predictor resumes
 its forecasts. Children are asked to die with `quav up` (Linux: PR_SET_PDEATHSIG), so even a SIGKILL of
 `quav up` leaves no orphans behind.
+
+Zenoh: the children connect to the router's endpoints (``--zenoh-listen``, default
+tcp/127.0.0.1:7447), or with ``--no-router`` to ``--zenoh-connect``. ``--zenoh-role-config KIND=FILE``
+(or a ``[zenoh_role_config]`` table in ``--config``) gives one kind of child (router, plant,
+controller, predictor) its own zenoh config file, passed on as its ``--zenoh-config``: with zenoh
+access control, each kind's credentials (examples/zenoh/acl). A client child still connects to the
+stack's endpoints unless its file names its own ``connect/endpoints``; the router listens on
+``--zenoh-listen``, else on its file's own ``listen/endpoints``, else on tcp/127.0.0.1:7447 (as `quav
+router` does). `quav up`'s own session (which watches the controllers' liveliness tokens) joins with
+``--zenoh-config`` (``[zenoh] config_file``). Every file is loaded before any child starts.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import os
 import re
@@ -38,7 +49,9 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import IO
 
-from quav_sitl.config import InvalidValue
+import zenoh
+
+from quav_sitl.config import ConfigError, InvalidValue
 from quav_sitl.options import (
     GCS_INSTANCE_BASE_PORT,
     GCS_PORT,
@@ -47,9 +60,9 @@ from quav_sitl.options import (
     speed_argument,
     vehicle_id,
 )
-from quav_sitl.zenoh_io import ZenohOptions
+from quav_sitl.zenoh_io import ZenohOptions, describe_zenoh_error
 
-__all__ = ["UpConfig", "add_arguments", "main", "run"]
+__all__ = ["CHILD_KINDS", "UpConfig", "ZenohRoleConfig", "add_arguments", "config_from_args", "main", "run"]
 
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
 STOP_GRACE_S = 2.0
@@ -57,11 +70,94 @@ MAX_RESTARTS = 5  # deaths of one child within RESTART_WINDOW_S that stop the st
 RESTART_WINDOW_S = 60.0
 RESTART_BACKOFF_S = 0.5  # before the first restart; doubled per death within the window, at most 5 s
 RESTART_POLICIES = ("stop", "always")
+CHILD_KINDS = ("router", "plant", "controller", "predictor")
 _POLL_S = 0.05
 _RUN_END_GRACE_S = 2.0  # a controller that exits 0 is done if its plant exits within this
 _ENDPOINT_RE = re.compile(r"^tcp/(?P<host>\[[^\]]+\]|[^:/]+):(?P<port>\d+)$")
+_PEST_ERROR_RE = re.compile(
+    r"-->\s*(?P<line>\d+):(?P<column>\d+).*?^\s*=\s*(?P<message>.+?)\s*$", re.S | re.M
+)
+_SERDE_ERROR_RE = re.compile(r'\b(?:msg|message): "(?P<message>(?:[^"\\]|\\.)*)"')
+_SERDE_LOCATION_RE = re.compile(r"Location \{ line: (?P<line>\d+), column: (?P<column>\d+) \}")
 
 _log = logging.getLogger("quav.up")
+
+
+def _load_zenoh_file(path: str) -> zenoh.Config:
+    """The zenoh config file at ``path``; ValueError with a one-line reason (not naming the file) if
+    it is missing or does not load."""
+    if not os.path.exists(path):
+        raise ValueError("no such file")
+    if os.path.isdir(path):
+        raise ValueError("is a directory, not a zenoh config file")
+    try:
+        return zenoh.Config.from_file(path)
+    except (zenoh.ZError, OSError) as exc:
+        reason = _one_line(describe_zenoh_error(exc))
+    if "unknown field `zenoh`" in reason:
+        reason += " (a quav --config file? give the file its [zenoh] config_file names)"
+    raise ValueError(f"does not load: {reason}")
+
+
+def _one_line(message: str) -> str:
+    """zenoh's parse errors (pest's multi-line JSON5 report, serde's debug print) on one line."""
+    pest = _PEST_ERROR_RE.search(message)
+    if pest is not None:
+        return f"line {pest['line']}, column {pest['column']}: {pest['message']}"
+    serde = _SERDE_ERROR_RE.search(message)
+    if serde is not None:
+        location = _SERDE_LOCATION_RE.search(message)
+        where = "" if location is None else f"line {location['line']}, column {location['column']}: "
+        return where + serde["message"]
+    return " ".join(message.split())
+
+
+def _router_listen(file: zenoh.Config) -> tuple[str, ...]:
+    """The listen endpoints a router's config file names; () if it keeps zenoh's default."""
+    named = file.get_json("listen/endpoints")
+    if named == zenoh.Config().get_json("listen/endpoints"):
+        return ()
+    endpoints = json.loads(named)
+    if isinstance(endpoints, dict):  # per mode: {router: [...], peer: [...]}
+        endpoints = endpoints.get("router", [])
+    return tuple(str(e) for e in endpoints)
+
+
+@dataclass(frozen=True)
+class ZenohRoleConfig:
+    """Each kind of child's own zenoh config file (as its ``--zenoh-config``), or None: the stack's
+    options alone. Each file is loaded on construction, to validate it and to learn the endpoints
+    it names."""
+
+    router: str | None = None
+    plant: str | None = None
+    controller: str | None = None
+    predictor: str | None = None
+    # what the files name (not config keys): the router's own listen endpoints, and the kinds whose
+    # file names its own connect endpoints
+    router_listen: tuple[str, ...] = field(init=False, default=(), repr=False, compare=False)
+    own_connect: frozenset[str] = field(init=False, default=frozenset(), repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        default_connect = zenoh.Config().get_json("connect/endpoints")
+        own_connect = set()
+        for kind in CHILD_KINDS:
+            path = self.file(kind)
+            if path is None:
+                continue
+            try:
+                file = _load_zenoh_file(path)
+            except ValueError as exc:
+                raise InvalidValue(kind, f"{path!r}: {exc}") from None
+            if kind == "router":
+                object.__setattr__(self, "router_listen", _router_listen(file))
+            elif file.get_json("connect/endpoints") != default_connect:
+                own_connect.add(kind)
+        object.__setattr__(self, "own_connect", frozenset(own_connect))
+
+    def file(self, kind: str) -> str | None:
+        """The zenoh config file of ``kind`` (one of `CHILD_KINDS`), or None."""
+        return getattr(self, kind)  # type: ignore[no-any-return]
 
 
 @dataclass(frozen=True)
@@ -80,7 +176,8 @@ class UpConfig:
     model: str | None = None  # the predictor's model directory (None: the packaged default)
     restart: str = "stop"  # a child that dies: "stop" the stack (exit 1) or restart it ("always")
     log_level: str = "INFO"
-    zenoh: ZenohOptions = field(default_factory=ZenohOptions)
+    zenoh: ZenohOptions = field(default_factory=ZenohOptions)  # config_file: `quav up`'s own session
+    zenoh_role_config: ZenohRoleConfig = field(default_factory=ZenohRoleConfig)
 
     def __post_init__(self) -> None:
         if self.vehicles < 1:
@@ -106,10 +203,16 @@ class UpConfig:
                 raise InvalidValue("gcs", str(exc)) from None
         if not self.ready_timeout_s > 0:
             raise InvalidValue("ready_timeout_s", f"must be > 0, got {self.ready_timeout_s}")
+        if self.zenoh.config_file is not None:
+            try:
+                _load_zenoh_file(self.zenoh.config_file)
+            except ValueError as exc:
+                raise InvalidValue("zenoh.config_file", f"{self.zenoh.config_file!r}: {exc}") from None
         if self.router:
+            source = "zenoh.listen" if self.zenoh.listen else "zenoh_role_config.router"
             for endpoint in self.router_endpoints:
                 if not _ENDPOINT_RE.match(endpoint):
-                    raise InvalidValue("zenoh.listen", f"the router needs tcp/HOST:PORT, got {endpoint!r}")
+                    raise InvalidValue(source, f"the router needs tcp/HOST:PORT, got {endpoint!r}")
 
     @property
     def instances(self) -> tuple[int, ...]:
@@ -124,8 +227,9 @@ class UpConfig:
 
     @property
     def router_endpoints(self) -> tuple[str, ...]:
-        """Where our router listens: ``--zenoh-listen``, default tcp/127.0.0.1:7447."""
-        return self.zenoh.listen or (DEFAULT_ROUTER,)
+        """Where our router listens: ``--zenoh-listen``, else the router's zenoh config file's own
+        listen endpoints, else tcp/127.0.0.1:7447."""
+        return self.zenoh.listen or self.zenoh_role_config.router_listen or (DEFAULT_ROUTER,)
 
     @property
     def connect_endpoints(self) -> tuple[str, ...]:
@@ -193,37 +297,47 @@ def _forward(child: Child, stream: IO[bytes], out: IO[str]) -> None:
     stream.close()
 
 
+def _zenoh_arguments(config: UpConfig, kind: str) -> list[str]:
+    """The zenoh flags of a child of ``kind``: its kind's config file, if any; the router listens on
+    the stack's endpoints; a client connects to them unless its file names its own."""
+    roles = config.zenoh_role_config
+    path = roles.file(kind)
+    args = [] if path is None else ["--zenoh-config", path]
+    if kind == "router":
+        return [*args, *(a for endpoint in config.router_endpoints for a in ("--zenoh-listen", endpoint))]
+    if kind in roles.own_connect:
+        return [*args, "--set", "zenoh.connect=[]"]  # with a config file, no endpoints keep the file's
+    return [*args, *(a for endpoint in config.connect_endpoints for a in ("--zenoh-connect", endpoint))]
+
+
 def plan(config: UpConfig) -> list[Child]:
     """The children of the stack: router, plants, controllers, predictor (started router first, then
     the predictor, the plants and the controllers)."""
     base = [sys.executable, "-m", "quav_sitl.cli"]
-    zenoh_args: list[str] = []
-    for endpoint in config.connect_endpoints:
-        zenoh_args += ["--zenoh-connect", endpoint]
+    zenoh_args = {kind: _zenoh_arguments(config, kind) for kind in CHILD_KINDS}
     common = ["--log-level", config.log_level]
     duration = [] if config.duration_s is None else ["--duration", repr(config.duration_s)]
     children: list[Child] = []
     if config.router:
-        listen: list[str] = []
-        for endpoint in config.router_endpoints:
-            listen += ["--zenoh-listen", endpoint]
         address = _endpoint_address(config.router_endpoints[0])
-        children.append(Child("router", "router", [*base, "router", *listen, *common], ready_port=address))
+        argv = [*base, "router", *zenoh_args["router"], *common]
+        children.append(Child("router", "router", argv, ready_port=address))
     for i in config.instances:
         argv = [*base, "plant", "--instance", str(i), "--scenario", config.scenario,
-                "--speed", str(config.speed), *duration, *zenoh_args, *common]  # fmt: skip
+                "--speed", str(config.speed), *duration, *zenoh_args["plant"], *common]  # fmt: skip
         children.append(Child(f"plant-{i + 1}", "plant", argv, ready_line="plant listening on tcp"))
     for i in config.instances:
         gcs = [a for url in config.gcs_urls(i) for a in ("--gcs", url)] or ["--no-gcs"]
         argv = [*base, "controller", "--instance", str(i), "--scenario", config.scenario,
-                "--state-source", config.state_source, *gcs, *duration, *zenoh_args, *common]  # fmt: skip
+                "--state-source", config.state_source, *gcs, *duration, *zenoh_args["controller"],
+                *common]  # fmt: skip
         children.append(Child(
             f"controller-{i + 1}", "controller", argv, ready_line="connected to the plant",
             ready_token=f"quav/{vehicle_id(i)}/alive/controller",
         ))  # fmt: skip
     if config.predictor:
         model = [] if config.model is None else ["--model", config.model]
-        argv = [*base, "predictor", *model, *zenoh_args, *common]
+        argv = [*base, "predictor", *model, *zenoh_args["predictor"], *common]
         children.append(Child("predictor", "predictor", argv, ready_line="serving"))
     return children
 
@@ -390,19 +504,33 @@ def main(
             _log.info("stack stopped")
 
 
+_TOKENS_WARN_S = 5.0  # a readiness session not open after this is worth a hint
+
+
 class _Tokens:
-    """The liveliness tokens alive on the stack's zenoh network (a session opened on first use)."""
+    """The liveliness tokens alive on the stack's zenoh network (a session opened on first use, with
+    `quav up`'s own ``--zenoh-config``)."""
 
     def __init__(self, config: UpConfig) -> None:
         self.config = config
         self.session = None
+        self.warn_at: float | None = None  # once, if the session has not opened by then
 
     def __call__(self) -> set[str]:
         from quav_sitl import zenoh_io
 
         if self.session is None:
-            options = ZenohOptions(connect=self.config.connect_endpoints)
+            options = ZenohOptions(
+                connect=self.config.connect_endpoints, config_file=self.config.zenoh.config_file
+            )
             self.session = zenoh_io.open_session(options)
+            self.warn_at = time.monotonic() + _TOKENS_WARN_S
+        if self.warn_at is not None and not self.session.is_open and time.monotonic() >= self.warn_at:
+            self.warn_at = None
+            _log.warning(
+                "quav up: its own zenoh session has not joined %s yet (a router with access control "
+                "needs quav up's credentials too: --zenoh-config)", ", ".join(self.config.connect_endpoints),
+            )  # fmt: skip
         return set(zenoh_io.alive_keys(self.session, timeout_s=0.5))
 
     def close(self) -> None:
@@ -537,10 +665,50 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="a part that dies: stop the stack (stop, the default) or restart it (always; 5 deaths of "
         "one part within 60 s stop the stack)",
     )  # fmt: skip
+    parser.add_argument(
+        "--zenoh-role-config", dest="zenoh_role_config", metavar="KIND=FILE.json5", action="append",
+        default=sup,
+        help="give every child of one KIND (router, plant, controller, predictor) its own zenoh config "
+        "file, as its --zenoh-config: with access control, that kind's credentials (repeatable; "
+        "[zenoh_role_config] KIND = FILE in --config). A client still connects to the stack's router "
+        "unless its file names connect endpoints; the router listens on --zenoh-listen, else on its "
+        "file's listen endpoints, else on tcp/127.0.0.1:7447. quav up's own session (it watches the "
+        "controllers' liveliness tokens) joins with --zenoh-config. Example: quav up --config "
+        "examples/zenoh/acl/up.toml",
+    )  # fmt: skip
+
+
+def _role_config_flags(items: Sequence[str]) -> dict[str, str]:
+    """``--zenoh-role-config KIND=FILE`` flags as a ``[zenoh_role_config]`` table; a bad one is a
+    ConfigError naming the flag and its value."""
+    table: dict[str, str] = {}
+    for text in items:
+        kind, sep, path = text.partition("=")
+        if not sep or not path:
+            raise ConfigError(f"--zenoh-role-config {text!r}: expected KIND=FILE")
+        if kind not in CHILD_KINDS:
+            raise ConfigError(
+                f"--zenoh-role-config {text!r}: unknown kind {kind!r} (expected router, plant, controller "
+                "or predictor)"
+            )
+        try:
+            _load_zenoh_file(path)
+        except ValueError as exc:
+            raise ConfigError(f"--zenoh-role-config {text!r}: {exc}") from None
+        table[kind] = path
+    return table
+
+
+def config_from_args(args: argparse.Namespace) -> UpConfig:
+    """`quav up`'s config from its parsed command line (`build_config`, after the role flags)."""
+    values = dict(vars(args))
+    if "zenoh_role_config" in values:
+        values["zenoh_role_config"] = _role_config_flags(values["zenoh_role_config"])
+    return build_config(UpConfig, argparse.Namespace(**values))
 
 
 def run(args: argparse.Namespace) -> int:
-    return main(build_config(UpConfig, args))
+    return main(config_from_args(args))
 
 
 if __name__ == "__main__":  # the same as `quav up`

@@ -18,6 +18,7 @@ import pytest
 
 from quav_sitl import cli, frames, up
 from quav_sitl.options import build_config
+from quav_sitl.zenoh_io import ZenohOptions
 
 
 def _free_port() -> int:
@@ -376,7 +377,8 @@ def test_sigkill_of_up_leaves_no_orphans(tmp_path: Path) -> None:
         proc.kill()
         proc.wait()
         # no orphans is the promise here (the 2 s stop is tested elsewhere): the router once took
-        # longer than 5 s to go after its SIGTERM in CI, cause not found (see the session 3 note)
+        # longer than 5 s to go after its SIGTERM in CI, cause not found; since then a stop signal
+        # arms a 5 s SIGALRM in every child (quav_sitl.process.EXIT_DEADLINE_S)
         deadline = time.monotonic() + 10.0
         while not all(_gone(pid) for pid in pids.values()) and time.monotonic() < deadline:
             time.sleep(0.05)
@@ -503,3 +505,196 @@ def test_a_controller_that_exits_0_mid_run_is_restarted(monkeypatch) -> None:
     finally:
         up.stop_all([plant, ctrl])
     assert code == 0 and ctrl.restarts >= 2
+
+
+ROOT = Path(__file__).resolve().parents[1]
+ACL = ROOT / "examples" / "zenoh" / "acl"
+
+
+def _config(argv: list[str]) -> up.UpConfig:
+    """`quav up`'s config as `run` builds it (the role flags first, then `build_config`)."""
+    return up.config_from_args(cli.subcommand_parser("up").parse_args(argv))
+
+
+def _zenoh_of(child: up.Child) -> ZenohOptions:
+    """The zenoh options the child builds from its own argv, with its own parser and config class."""
+    from firmware_bridge.controller import ControllerConfig
+    from predictor_service.service import PredictorConfig
+    from quav_sitl.sitl.server import PlantConfig
+
+    cls = {"plant": PlantConfig, "controller": ControllerConfig, "predictor": PredictorConfig}[child.kind]
+    args = cli.subcommand_parser(child.kind).parse_args(child.argv[4:])  # after python -m quav_sitl.cli KIND
+    options: ZenohOptions = build_config(cls, args).zenoh  # type: ignore[attr-defined]
+    return options
+
+
+def test_each_kind_of_child_gets_its_role_config_file(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(ROOT)  # the example's paths are relative to the repository root
+    endpoint = "tcp/127.0.0.1:17001"
+    flags = [a for kind in up.CHILD_KINDS for a in ("--zenoh-role-config", f"{kind}={ACL / kind}.json5")]
+    by_flags = _config([*flags, "--zenoh-listen", endpoint])
+    by_toml = _config(["--config", str(ACL / "up.toml"), "--zenoh-listen", endpoint])
+    for config, prefix in ((by_flags, f"{ACL}/"), (by_toml, "examples/zenoh/acl/")):
+        children = {c.kind: c for c in up.plan(config)}
+        assert children["router"].argv[3:] == ["router", "--zenoh-config", f"{prefix}router.json5",
+                                               "--zenoh-listen", endpoint, "--log-level", "INFO"]  # fmt: skip
+        for kind in ("plant", "controller", "predictor"):
+            # its credentials, and still the stack's router (the file names no connect endpoints)
+            assert _zenoh_of(children[kind]) == ZenohOptions(
+                connect=(endpoint,), config_file=f"{prefix}{kind}.json5"
+            )
+    assert by_toml.zenoh.config_file == "examples/zenoh/acl/up.json5"  # quav up's own session
+    # a flag replaces the TOML's file of its kind only
+    mixed = _config(
+        ["--config", str(ACL / "up.toml"), "--zenoh-role-config", f"plant={ACL / 'recorder.json5'}"]
+    )
+    assert mixed.zenoh_role_config.plant == str(ACL / "recorder.json5")
+    assert mixed.zenoh_role_config.controller == "examples/zenoh/acl/controller.json5"
+    # without role files, nothing changes: every child connects to the stack's router, no config file
+    plain = {c.kind: c for c in up.plan(_config(["--zenoh-listen", endpoint]))}
+    assert "--zenoh-config" not in plain["router"].argv
+    assert _zenoh_of(plain["plant"]) == ZenohOptions(connect=(endpoint,))
+
+
+def test_a_role_file_that_names_its_endpoints_keeps_them(tmp_path: Path) -> None:
+    from quav_sitl import zenoh_io
+
+    plant = tmp_path / "plant.json5"
+    plant.write_text('{ connect: { endpoints: ["tcp/127.0.0.1:17002"] } }')
+    router = tmp_path / "router.json5"
+    router.write_text('{ listen: { endpoints: ["tcp/127.0.0.1:17003"] } }')
+    config = _config(["--zenoh-role-config", f"plant={plant}", "--zenoh-role-config", f"router={router}"])
+    # the router listens where its file says, and the other children connect there
+    assert config.router_endpoints == config.connect_endpoints == ("tcp/127.0.0.1:17003",)
+    children = {c.kind: c for c in up.plan(config)}
+    assert children["router"].argv[-4:-2] == ["--zenoh-listen", "tcp/127.0.0.1:17003"]
+    assert children["router"].ready_port == ("127.0.0.1", 17003)
+    assert _zenoh_of(children["controller"]).connect == ("tcp/127.0.0.1:17003",)
+    # the plant keeps its file's endpoints: no --zenoh-connect, and an empty connect leaves the file's
+    assert "--zenoh-connect" not in children["plant"].argv
+    options = _zenoh_of(children["plant"])
+    assert options == ZenohOptions(connect=(), config_file=str(plant))
+    effective = zenoh_io.build_config(options)
+    assert effective.get_json("connect/endpoints") == '["tcp/127.0.0.1:17002"]'
+    # --zenoh-listen still wins over the router's file
+    flagged = _config(["--zenoh-role-config", f"router={router}", "--zenoh-listen", "tcp/127.0.0.1:17004"])
+    assert flagged.router_endpoints == ("tcp/127.0.0.1:17004",)
+
+
+@pytest.mark.parametrize(
+    ("value", "message"),
+    [
+        ("observer=x.json5",
+         "--zenoh-role-config 'observer=x.json5': unknown kind 'observer' (expected router, plant, "
+         "controller or predictor)"),
+        ("plant", "--zenoh-role-config 'plant': expected KIND=FILE"),
+        ("plant=", "--zenoh-role-config 'plant=': expected KIND=FILE"),
+        ("plant=missing.json5", "--zenoh-role-config 'plant=missing.json5': no such file"),
+        ("plant=.", "--zenoh-role-config 'plant=.': is a directory, not a zenoh config file"),
+        ("plant=bad.json5",
+         "--zenoh-role-config 'plant=bad.json5': does not load: line 1, column 22: expected array, "
+         "boolean, null, number, object, or string"),
+        ("plant=plant.toml",
+         "--zenoh-role-config 'plant=plant.toml': does not load: unknown field `zenoh`, expected one of "),
+    ],
+)  # fmt: skip
+def test_a_bad_role_config_is_one_line_naming_the_flag_before_any_child_starts(
+    value: str,
+    message: str,
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "bad.json5").write_text("{ transport: { auth: ")
+    (tmp_path / "plant.toml").write_text((ACL / "plant.toml").read_text())
+    started: list[up.UpConfig] = []
+    monkeypatch.setattr(up, "main", lambda config, **_: started.append(config) or 0)
+    assert cli.main(["up", "--no-gcs", "--zenoh-role-config", value]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"quav up: error: {message}") and err.count("\n") == 1, err
+    assert started == []
+
+
+def test_a_bad_role_config_in_the_toml_names_its_key(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = tmp_path / "up.toml"
+    path.write_text(f'[zenoh_role_config]\ncontroller = "{tmp_path}/none.json5"\n')
+    assert cli.main(["up", "--config", str(path)]) == 2
+    assert capsys.readouterr().err == (
+        f"quav up: error: up.toml and command line: key 'zenoh_role_config.controller': "
+        f"'{tmp_path}/none.json5': no such file\n"
+    )
+    assert cli.main(["up", "--set", "zenoh_role_config.observer=x"]) == 2
+    assert capsys.readouterr().err == (
+        "quav up: error: command line: unknown key 'zenoh_role_config.observer' (expected one of: router, "
+        "plant, controller, predictor)\n"
+    )
+
+
+@pytest.mark.slow
+def test_up_runs_the_access_control_example_each_child_in_its_role(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """`quav up --config examples/zenoh/acl/up.toml` (the acl README's command, on private ports): the
+    stack is ready (so `quav up` itself joined as "up" and saw the controller's liveliness token), and
+    what reaches a recorder and an observer shows each child authenticated in its role: under the
+    router's default deny, only the plant may publish truth, the controller telemetry, the predictor
+    forecasts. The observer's subscription to telemetry is denied; a client without credentials
+    cannot even connect."""
+    from quav_sitl import schema, zenoh_io
+
+    instance = 47
+    vehicle = instance + 1
+    if not _port_is_free(4560 + instance):
+        pytest.fail(f"TCP port {4560 + instance} is in use; free it to run this test")
+    monkeypatch.chdir(ROOT)  # the example's paths are relative to the repository root; children inherit it
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    argv = ["--config", str(ACL / "up.toml"), "--no-gcs", "--speed", "1", "--duration", "60",
+            "--instance", str(instance), "--zenoh-listen", endpoint]  # fmt: skip
+    stderr_path = tmp_path / "up.stderr"
+    proc, pids = _start_up(argv, stderr_path)
+
+    def as_role(role: str | None) -> zenoh_io.ZenohOptions:
+        config_file = None if role is None else str(ACL / f"{role}.json5")
+        return zenoh_io.ZenohOptions(connect=(endpoint,), config_file=config_file)
+
+    try:
+        assert set(pids) == {"router", f"plant-{vehicle}", f"controller-{vehicle}", "predictor"}, (
+            stderr_path.read_text()
+        )
+        with (
+            zenoh_io.open_session(as_role("recorder")) as recorder,
+            zenoh_io.open_session(as_role("observer")) as observer,
+            zenoh_io.open_session(as_role(None)) as anonymous,
+        ):
+            assert recorder.wait_open(timeout_s=20) and observer.wait_open(timeout_s=20)
+            telemetry = zenoh_io.declare_subscriber_channel(recorder, zenoh_io.telemetry_key(vehicle))
+            truth = zenoh_io.declare_subscriber_channel(recorder, zenoh_io.truth_key(vehicle))
+            forecasts = zenoh_io.declare_subscriber_channel(observer, zenoh_io.forecast_key(vehicle))
+            denied = zenoh_io.declare_subscriber_channel(observer, zenoh_io.telemetry_key(vehicle))
+            refused = zenoh_io.declare_subscriber_channel(anonymous, zenoh_io.telemetry_key(vehicle))
+            got = {}
+            for name, sub, cls in (("truth", truth, schema.Truth), ("telemetry", telemetry, schema.Telemetry),
+                                   ("forecast", forecasts, schema.Forecast)):  # fmt: skip
+                sample = sub.recv(timeout_s=30)
+                assert sample is not None, f"no {name} reached its subscriber:\n{stderr_path.read_text()}"
+                got[name] = schema.decode(sample.payload.to_bytes(), cls)
+            assert got["telemetry"].vehicle == got["truth"].vehicle == got["forecast"].vehicle == vehicle
+            flowing = 0  # another second of telemetry, which neither the observer nor the anonymous hears
+            deadline = time.monotonic() + 10
+            while flowing < 50 and time.monotonic() < deadline:
+                flowing += telemetry.recv(timeout_s=0.5) is not None
+            assert flowing >= 50, stderr_path.read_text()
+            assert denied.drain() == [] and refused.drain() == []
+            assert not anonymous.wait_open(timeout_s=0.5)
+        assert proc.poll() is None, stderr_path.read_text()
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=5.0) == 0, stderr_path.read_text()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    for name, pid in pids.items():
+        assert _gone(pid), f"{name} (pid {pid}) is still alive"

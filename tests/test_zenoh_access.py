@@ -6,7 +6,8 @@ examples/zenoh/acl/router.toml` turns it on; each client takes its role's TOML (
 the role's credentials file) through the same `build_config` as every `quav` process. Here a real router
 runs that example on a free loopback port: the controller's telemetry reaches the predictor; the
 observer (a read-only role: forecasts and alerts) can neither publish telemetry nor subscribe to it; a
-client without credentials cannot connect. With the router's config off, everything reaches everyone.
+client without credentials cannot connect; `quav up`'s own identity sees liveliness tokens only. With the
+router's config off, everything reaches everyone.
 """
 
 from __future__ import annotations
@@ -186,6 +187,34 @@ def test_clients_and_router_switch_together(open_router: str) -> None:
     # zenoh 1.10: a client that sends credentials cannot join a router that has no authentication
     with zenoh_io.open_session(_options("controller", open_router)) as controller:
         assert not controller.wait_open(timeout_s=2.0)
+
+
+def test_the_up_identity_sees_liveliness_tokens_and_no_telemetry(acl_router: str) -> None:
+    """`up.json5`, `quav up`'s own session: the controllers' liveliness tokens (its readiness check)."""
+    up = zenoh_io.ZenohOptions(connect=(acl_router,), config_file=str(EXAMPLE / "up.json5"))
+    with (
+        zenoh_io.open_session(up) as session,
+        zenoh_io.open_session(_options("controller", acl_router)) as controller,
+        zenoh_io.open_session(_options("predictor", acl_router)) as predictor,
+    ):
+        for name, s in (("up", session), ("controller", controller), ("predictor", predictor)):
+            assert s.wait_open(timeout_s=WAIT_S), f"{name} could not connect"
+        up_hears = zenoh_io.declare_subscriber_channel(session, "quav/*/telemetry")
+        predictor_hears = zenoh_io.declare_subscriber_channel(predictor, "quav/*/telemetry")
+        zenoh_io.declare_liveliness_token(controller, zenoh_io.alive_key(1, "controller"))
+        publisher = zenoh_io.declare_publisher(controller, zenoh_io.telemetry_key(1))
+        _wait_until(lambda: zenoh_io.alive_keys(session, timeout_s=0.5) != [], "the controller's token")
+        assert zenoh_io.alive_keys(session, timeout_s=0.5) == ["quav/1/alive/controller"]
+        heard: list[bytes] = []
+
+        def predictor_heard_the_last() -> bool:
+            publisher.put(b"sample")
+            time.sleep(0.02)
+            heard.extend(sample.payload.to_bytes() for sample in predictor_hears.drain())
+            return len(heard) >= ROUNDS
+
+        _wait_until(predictor_heard_the_last, f"{ROUNDS} samples at the predictor")
+        assert up_hears.drain() == []  # denied: quav up subscribes to nothing
 
 
 def test_the_router_keeps_loopback_when_the_config_table_names_no_listen_endpoint(
