@@ -477,7 +477,10 @@ def status_table(config: UpConfig, children: Sequence[Child]) -> str:
             f"  ground station: QGroundControl listens on udp {GCS_PORT} already; "
             f"mavproxy.py --master=udpin:127.0.0.1:{GCS_PORT}"
         )
-    lines.append(f"  alerts:         quav alerts --zenoh-connect {config.connect_endpoints[0]}")
+    alerts = f"quav alerts --zenoh-connect {config.connect_endpoints[0]}"
+    if any(config.zenoh_role_config.file(kind) is not None for kind in CHILD_KINDS):
+        alerts += " --zenoh-config FILE (an observer's credentials, e.g. examples/zenoh/acl/observer.json5)"
+    lines.append(f"  alerts:         {alerts}")
     lines.append("  stop:           Ctrl-C")
     return "\n".join(lines) + "\n"
 

@@ -556,6 +556,22 @@ def test_each_kind_of_child_gets_its_role_config_file(monkeypatch: pytest.Monkey
     assert _zenoh_of(plain["plant"]) == ZenohOptions(connect=(endpoint,))
 
 
+def test_the_status_table_tells_an_acl_stack_that_quav_alerts_needs_credentials(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.chdir(ROOT)
+    endpoint = "tcp/127.0.0.1:17002"
+    acl = _config(["--config", str(ACL / "up.toml"), "--zenoh-listen", endpoint])
+    plain = _config(["--zenoh-listen", endpoint])
+    line = {
+        name: next(x for x in up.status_table(config, []).splitlines() if x.lstrip().startswith("alerts:"))
+        for name, config in (("acl", acl), ("plain", plain))
+    }
+    assert line["plain"].split(maxsplit=1)[1] == f"quav alerts --zenoh-connect {endpoint}"
+    assert f"quav alerts --zenoh-connect {endpoint} --zenoh-config FILE" in line["acl"]
+    assert "observer.json5" in line["acl"]
+
+
 def test_a_role_file_that_names_its_endpoints_keeps_them(tmp_path: Path) -> None:
     from quav_sitl import zenoh_io
 
