@@ -270,8 +270,12 @@ def test_offboard_setpoints_fly_the_vehicle_and_it_holds_when_they_stop(stack: S
             if m.get_type() == "LOCAL_POSITION_NED" and math.dist((m.x, m.y, m.z), target_ned) < 0.3:
                 arrived = m
     assert arrived is not None, stack.log()[-3000:]
-    hb = gcs.wait("HEARTBEAT")
-    assert _mode(hb) == "OFFBOARD"
+    hb = None  # the next heartbeat (1 Hz), streaming on meanwhile: a second without setpoints is a loss
+    deadline = time.monotonic() + 5
+    while hb is None and time.monotonic() < deadline:
+        setpoint()
+        hb = next((m for m in gcs.collect(0.05) if m.get_type() == "HEARTBEAT"), None)
+    assert hb is not None and _mode(hb) == "OFFBOARD"
     # stop streaming: after COM_OF_LOSS_T (1 s wall) the vehicle holds where it is
     assert gcs.wait("STATUSTEXT", lambda m: "offboard setpoints lost" in m.text.lower(), timeout_s=5)
     hold = gcs.wait("HEARTBEAT", lambda m: _mode(m) == "AUTO.LOITER", timeout_s=5)

@@ -121,7 +121,7 @@ def test_each_kind_of_late_sample_is_logged_once(tmp_path: Path, caplog: pytest.
             joiner.add(_truth(3, 2, k))
     joiner.close()
     assert joiner.late == {"late partner": 3, "duplicate t_us": 3}
-    assert [r.getMessage() for r in caplog.records] == [
+    assert [r.getMessage() for r in caplog.records if r.levelno >= logging.WARNING] == [
         "vehicle 3 run 2: a late partner at t_us 0 (its row was written without it; a longer join window,"
         " e.g. --set join_window=200, avoids this): kept in v3-run2.late.csv (further samples of this"
         " kind are only counted)",
