@@ -31,7 +31,11 @@ writing its waiting rows (with a side empty: a partner that comes after them is 
 that run's samples come back, its files are reopened to append: the metadata and header are not
 repeated, and the row counts `RecordingJoiner.close` returns are totals over every opening. The cap
 should exceed the number of runs recording at once, or their rows are written before their partners
-come. A file left by an earlier `quav record` is never appended to: FileExistsError, as before.
+come.
+
+A restarted recorder. A file left by an earlier `quav record` (the same run, recorded before a restart
+of the recorder during the flight) is neither clobbered nor appended to: the run continues in the first
+free ``v<vehicle>-run<run_id>.<n>.csv`` (n = 2, 3, …; its late file ``….<n>.late.csv``), with a warning.
 
 The joining (`RecordingJoiner`) is separate from the zenoh I/O (`main`), so it is tested on its own.
 """
@@ -263,10 +267,26 @@ class RecordingJoiner:
         self._used: dict[tuple[int, int], _RunFile] = {}  # runs that may have a writer open, LRU first
 
     def path_for(self, vehicle: int, run_id: int) -> Path:
-        return self.out_dir / f"v{vehicle}-run{run_id}.csv"
+        """The run's file: ``v<vehicle>-run<run_id>.csv``, or the numbered name it took (`_free_paths`)."""
+        run = self.runs.get((vehicle, run_id))
+        return run.path if run is not None else self.out_dir / f"v{vehicle}-run{run_id}.csv"
 
     def late_path_for(self, vehicle: int, run_id: int) -> Path:
-        return self.out_dir / f"v{vehicle}-run{run_id}.late.csv"
+        run = self.runs.get((vehicle, run_id))
+        return run.late_path if run is not None else self.out_dir / f"v{vehicle}-run{run_id}.late.csv"
+
+    def _free_paths(self, vehicle: int, run_id: int) -> tuple[Path, Path]:
+        """The run's file and late file: the plain names, or, when an earlier `quav record` left either
+        (a recorder restarted during a flight), the first free ``v<V>-run<R>.<n>.csv`` / ``….<n>.late.csv``
+        with n = 2, 3, …: a file is never clobbered, and never appended to from another session."""
+        stem = self.out_dir / f"v{vehicle}-run{run_id}"
+        n = 1
+        while True:
+            base = stem if n == 1 else stem.with_name(f"{stem.name}.{n}")
+            paths = (base.with_name(base.name + ".csv"), base.with_name(base.name + ".late.csv"))
+            if not any(path.exists() for path in paths):
+                return paths
+            n += 1
 
     @property
     def open_files(self) -> int:
@@ -282,9 +302,15 @@ class RecordingJoiner:
             metadata = {"vehicle": record.vehicle, "run_id": record.run_id, "writer": "quav record"}
             if self.source:
                 metadata["source"] = self.source
+            paths = self._free_paths(*key)
+            if paths[0].name != f"v{key[0]}-run{key[1]}.csv":
+                logging.getLogger("quav.record").warning(
+                    "vehicle %d run %d: %s exists (an earlier quav record): continuing in %s",
+                    *key, self.path_for(*key).name, paths[0].name,
+                )  # fmt: skip
             run = self.runs[key] = _RunFile(
                 key,
-                (self.path_for(*key), self.late_path_for(*key)),
+                paths,
                 metadata,
                 join_window=self.join_window,
                 flush_every=self.flush_every,

@@ -130,6 +130,36 @@ def test_each_kind_of_late_sample_is_logged_once(tmp_path: Path, caplog: pytest.
     ]
 
 
+def test_a_restarted_recorder_continues_the_run_in_a_numbered_file_and_touches_the_old_one_not(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """`quav record` restarted during a flight meets its run's file from before (it raised
+    FileExistsError and the recorder died)."""
+    first = record.RecordingJoiner(tmp_path, join_window=1)
+    for k in range(3):
+        first.add(_telemetry(1, 5, k))
+    first.add(_truth(1, 4, 0))  # a late file of another run
+    first.add(_truth(1, 4, 0))
+    first.close()
+    before = {p.name: p.read_bytes() for p in tmp_path.iterdir() if p.name != "v1-run4.csv"}
+    for session, ks in ((2, range(3, 6)), (3, range(6, 8))):
+        joiner = record.RecordingJoiner(tmp_path)
+        with caplog.at_level(logging.WARNING, logger="quav.record"):
+            for k in ks:
+                joiner.add(_telemetry(1, 5, k))
+                joiner.add(_truth(1, 5, k))
+        assert joiner.close() == {(1, 5): len(ks)}
+        assert joiner.path_for(1, 5) == tmp_path / f"v1-run5.{session}.csv"
+        assert _t_us(joiner.path_for(1, 5)) == [k * 20_000 for k in ks]
+    joiner = record.RecordingJoiner(tmp_path)
+    (tmp_path / "v1-run4.csv").rename(tmp_path / "moved.csv")  # run 4 now has only its late file
+    joiner.add(_telemetry(1, 4, 1))  # whose name the plain pair shares: taken too
+    joiner.close()
+    assert joiner.path_for(1, 4).name == "v1-run4.2.csv"
+    assert {name: (tmp_path / name).read_bytes() for name in before} == before
+    assert "v1-run5.csv exists (an earlier quav record): continuing in v1-run5.2.csv" in caplog.text
+
+
 # ------------------------------------------------------------------------------------- open-file cap
 
 
