@@ -469,7 +469,7 @@ def status_table(config: UpConfig, children: Sequence[Child]) -> str:
         home = home_for_instance(i)
         urls = ", ".join(config.gcs_urls(i)) or "none (--no-gcs)"
         lines.append(
-            f"  vehicle {vehicle_id(i)}:      MAVLink sysid {vehicle_id(i)} to {urls}; "
+            f"  {f'vehicle {vehicle_id(i)}:':<16}MAVLink sysid {vehicle_id(i)} to {urls}; "
             f"home {home.lat_deg:.6f}, {home.lon_deg:.6f}"
         )
     if not config.no_gcs:
