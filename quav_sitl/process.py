@@ -11,7 +11,7 @@ import threading
 from collections.abc import Iterator
 from typing import Any
 
-# How long a process without unwritten data may take to leave once asked to stop (`stop_on_signals`):
+# How long a process may take to leave once asked to stop (`stop_on_signals(exit_deadline_s=…)`):
 # its own stop is well under 2 s (a zenoh close is bounded at ~1.5 s); this catches a hang in native
 # teardown, which zenoh has been known to have.
 EXIT_DEADLINE_S = 5.0
@@ -40,7 +40,8 @@ def stop_on_signals(
     With ``exit_deadline_s``, the first signal also arms a real-time timer whose SIGALRM, left at its
     default action, ends the process if it is still alive that long after: a bound on shutdown that
     holds even when the main thread is stuck in native code (zenoh's close or teardown) and no Python
-    code can run. Only for processes that hold no unwritten data.
+    code can run. Only for processes whose files (a controller's tlog or recording) are closed before
+    the zenoh close they could hang in; `quav record` writes as long as samples come, and has none.
     """
     stop = stop or threading.Event()
     if threading.current_thread() is not threading.main_thread():
