@@ -24,14 +24,19 @@ at exit. The kinds:
   sides of its last `REMEMBERED_ROWS` rows, or of its last ``join_window`` rows while its files are
   closed): a clock that went back, or a partner later than that memory.
 
-Open files. At most ``max_open_files`` (`MAX_OPEN_FILES`, 32) writers are open at once, a run's file and
-its late file counting one each, so a flood of run_ids (a plant restarted many times, or schema-valid
-junk) cannot exhaust file handles. Opening one more closes the least recently used run's files, after
-writing its waiting rows (with a side empty: a partner that comes after them is a late partner). When
-that run's samples come back, its files are reopened to append: the metadata and header are not
-repeated, and the row counts `RecordingJoiner.close` returns are totals over every opening. The cap
-should exceed the number of runs recording at once, or their rows are written before their partners
-come.
+Open files. At most ``max_open_files`` (`MAX_OPEN_FILES`, 32; ``--set max_open_files=N``) writers are
+open at once, a run's file and its late file counting one each, so a flood of run_ids (a plant restarted
+many times, or schema-valid junk) cannot exhaust file handles. Opening one more closes the least
+recently used run's files, after writing its waiting rows (with a side empty: a partner that comes after
+them is a late partner). When that run's samples come back, its files are reopened to append: the
+metadata and header are not repeated, and the row counts `RecordingJoiner.close` returns are totals over
+every opening. The cap should exceed the number of runs recording at once, or their rows are written
+before their partners come.
+
+Runs remembered. The joiner remembers at most ``max_runs`` (`MAX_RUNS`, 1024) runs (their row counts and
+the memory that tells a late partner); beyond that the least recently used run whose files are closed is
+forgotten, and counted in `RecordingJoiner.forgotten_runs`. Its file is whole; should its samples come
+again, it continues in a numbered file, as after a restart (below).
 
 A restarted recorder. A file left by an earlier `quav record` (the same run, recorded before a restart
 of the recorder during the flight) is neither clobbered nor appended to: the run continues in the first
@@ -66,6 +71,7 @@ COLUMNS = TELEMETRY_COLUMNS + tuple(_TRUTH_COLUMNS[i] for i in _TRUTH_KEEP)
 _T_US = TELEMETRY_COLUMNS.index("t_us")
 
 MAX_OPEN_FILES = 32  # CSV writers open at once, at most: a run's file and its late file count one each
+MAX_RUNS = 1024  # runs remembered (row counts, late-partner memory); the least recently used is forgotten
 REMEMBERED_ROWS = 1024  # per open run: the sides of its last rows written, to tell a late partner apart
 LATE_PARTNER = "late partner"
 DUPLICATE_T_US = "duplicate t_us"
@@ -82,6 +88,8 @@ class RecordConfig:
     max_runtime_s: float | None = None  # stop after this long in all (wall time)
     flush_every: int = 200
     join_window: int = 50
+    max_open_files: int = MAX_OPEN_FILES
+    max_runs: int = MAX_RUNS
     log_level: str = "INFO"
     zenoh: ZenohOptions = field(default_factory=ZenohOptions)
 
@@ -92,6 +100,9 @@ class RecordConfig:
         for name in ("flush_every", "join_window"):
             if getattr(self, name) < 1:
                 raise InvalidValue(name, f"must be >= 1, got {getattr(self, name)}")
+        for name in ("max_open_files", "max_runs"):
+            if (value := getattr(self, name)) < 2:
+                raise InvalidValue(name, f"must be >= 2 (a run's file and its late file), got {value}")
 
 
 def joined_row(telemetry: schema.Telemetry | None, truth: schema.Truth | None) -> list[Any]:
@@ -251,6 +262,7 @@ class RecordingJoiner:
         flush_every: int = 200,
         join_window: int = 50,
         max_open_files: int = MAX_OPEN_FILES,
+        max_runs: int = MAX_RUNS,
         source: str = "",
     ) -> None:
         if max_open_files < 2:
@@ -261,8 +273,11 @@ class RecordingJoiner:
         self.flush_every = flush_every
         self.join_window = join_window
         self.max_open_files = max_open_files
+        self.max_runs = max(max_runs, max_open_files)
         self.source = source
-        self.runs: dict[tuple[int, int], _RunFile] = {}
+        self.runs: dict[tuple[int, int], _RunFile] = {}  # least recently used first
+        self.forgotten_runs = 0  # runs dropped from `runs` (their files are closed and whole)
+        self.forgotten_rows = 0
         self.late: Counter[str] = Counter()
         self._used: dict[tuple[int, int], _RunFile] = {}  # runs that may have a writer open, LRU first
 
@@ -316,8 +331,11 @@ class RecordingJoiner:
                 flush_every=self.flush_every,
                 make_room=partial(self._make_room, key),
             )
+        self.runs[key] = self.runs.pop(key)  # the most recently used
         self._used.pop(key, None)
-        self._used[key] = run  # the most recently used
+        self._used[key] = run
+        if len(self.runs) > self.max_runs:
+            self._forget_one()
         kind = run.add(record)
         if kind is not None:
             self.late[kind] += 1
@@ -331,8 +349,19 @@ class RecordingJoiner:
             oldest = next(k for k in self._used if k != key)  # `key` holds at most one: the cap is >= 2
             self._used.pop(oldest).close()
 
+    def _forget_one(self) -> None:
+        """Drop the least recently used run whose files are closed (a flood of run_ids must not grow
+        memory without bound); should its samples come again, it continues in a numbered file."""
+        key = next((k for k in self.runs if k not in self._used), None)
+        if key is None:
+            return  # every remembered run has a writer open: the open-file cap bounds them
+        run = self.runs.pop(key)
+        self.forgotten_runs += 1
+        self.forgotten_rows += run.rows
+
     def close(self) -> dict[tuple[int, int], int]:
-        """Write every waiting row and close the files; returns the row count per (vehicle, run_id)."""
+        """Write every waiting row and close the files; returns the row count per (vehicle, run_id) of
+        the runs still remembered (`forgotten_runs` and `forgotten_rows` count the others)."""
         for run in self._used.values():
             run.close()
         self._used.clear()
@@ -368,6 +397,8 @@ def main(config: RecordConfig, *, stop: Any = None) -> int:
         Path(config.out_dir),
         flush_every=config.flush_every,
         join_window=config.join_window,
+        max_open_files=config.max_open_files,
+        max_runs=config.max_runs,
         source=",".join(config.zenoh.connect),
     )
     rejected: Counter[str] = Counter()
@@ -410,6 +441,9 @@ def main(config: RecordConfig, *, stop: Any = None) -> int:
         if late_rows := joiner.runs[vehicle, run_id].late_rows:
             log.info("vehicle %d run %d: %d late samples in %s", vehicle, run_id, late_rows,
                      joiner.late_path_for(vehicle, run_id))  # fmt: skip
+    if joiner.forgotten_runs:
+        log.info("and %d earlier runs, %d rows, no longer tracked (MAX_RUNS %d)", joiner.forgotten_runs,
+                 joiner.forgotten_rows, joiner.max_runs)  # fmt: skip
     if rejected:
         log.info("rejected samples: %s", dict(rejected))
     if joiner.late:

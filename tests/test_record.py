@@ -226,6 +226,24 @@ def test_a_run_closed_for_the_cap_writes_its_waiting_rows_and_keeps_order_after(
     assert _t_us(tmp_path / "v1-run1.late.csv") == [40_000]
 
 
+def test_a_flood_of_run_ids_is_forgotten_oldest_first_and_a_returning_run_loses_nothing(
+    tmp_path: Path,
+) -> None:
+    joiner = record.RecordingJoiner(tmp_path, max_open_files=2, max_runs=4)
+    for run_id in range(50):
+        joiner.add(_telemetry(1, run_id, 0))
+        joiner.add(_truth(1, run_id, 0))
+        assert len(joiner.runs) <= 4
+    assert joiner.forgotten_runs == 46 and joiner.forgotten_rows == 46
+    joiner.add(_telemetry(1, 0, 1))  # run 0 again, long forgotten
+    joiner.add(_truth(1, 0, 1))
+    counts = joiner.close()
+    assert counts == {(1, 47): 1, (1, 48): 1, (1, 49): 1, (1, 0): 1}
+    assert joiner.path_for(1, 0).name == "v1-run0.2.csv"
+    assert _t_us(tmp_path / "v1-run0.csv") == [0] and _t_us(tmp_path / "v1-run0.2.csv") == [20_000]
+    assert sum(len(read_csv_recording(f)) for f in tmp_path.iterdir()) == 51  # every row, once
+
+
 def test_the_open_file_cap_holds_a_run_and_its_late_file(tmp_path: Path) -> None:
     message = r"^max_open_files must be >= 2 \(a run's file and its late file\), got 1$"
     with pytest.raises(ValueError, match=message):
