@@ -39,17 +39,23 @@ def stop_on_signals(
 
     With ``exit_deadline_s``, the first signal also arms a real-time timer whose SIGALRM, left at its
     default action, ends the process if it is still alive that long after: a bound on shutdown that
-    holds even when the main thread is stuck in native code (zenoh's close or teardown) and no Python
-    code can run. Only for processes whose files (a controller's tlog or recording) are closed before
-    the zenoh close they could hang in; `quav record` writes as long as samples come, and has none.
+    holds even when the main thread then gets stuck in native code (zenoh's close or teardown) and no
+    Python code can run. The timer is armed by the Python handler, so a process already stuck when the
+    signal arrives is not covered. Only for processes whose files (a controller's tlog or recording)
+    are closed before the zenoh close they could hang in; `quav record` writes as long as samples come,
+    and has none.
     """
     stop = stop or threading.Event()
     if threading.current_thread() is not threading.main_thread():
         yield stop
         return
 
+    armed = False  # the deadline runs from the first signal (the event may have been set otherwise)
+
     def _handler(signum: int, frame: object) -> None:
-        if exit_deadline_s is not None and not stop.is_set():
+        nonlocal armed
+        if exit_deadline_s is not None and not armed:
+            armed = True
             signal.signal(signal.SIGALRM, signal.SIG_DFL)
             signal.setitimer(signal.ITIMER_REAL, exit_deadline_s)
         stop.set()

@@ -14,12 +14,14 @@ pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PO
 
 _SCRIPT = textwrap.dedent(
     """
-    import ctypes, sys
+    import ctypes, signal, sys
     from quav_sitl.process import stop_on_signals
 
     with stop_on_signals(exit_deadline_s={deadline}) as stop:
+        if {preset}:
+            stop.set()  # set by the process itself (a duration reached) before any signal
         print("ready", flush=True)
-        stop.wait()
+        signal.pause() if {preset} else stop.wait()
         print("stopping", flush=True)
     if {hang}:
         ctypes.PyDLL(None).sleep(60)  # native teardown that never returns, holding the GIL
@@ -28,8 +30,8 @@ _SCRIPT = textwrap.dedent(
 )
 
 
-def _run(deadline: float | None, *, hang: bool) -> tuple[int, str, float]:
-    script = _SCRIPT.format(deadline=deadline, hang=hang)
+def _run(deadline: float | None, *, hang: bool, preset: bool = False) -> tuple[int, str, float]:
+    script = _SCRIPT.format(deadline=deadline, hang=hang, preset=preset)
     proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
     try:
         assert proc.stdout is not None
@@ -51,6 +53,13 @@ def test_a_process_stuck_in_native_teardown_after_sigterm_is_ended_at_its_deadli
     assert 0.4 <= elapsed < 5.0
 
 
+def test_the_deadline_runs_from_the_first_signal_even_if_the_process_was_already_stopping() -> None:
+    code, out, elapsed = _run(0.5, hang=True, preset=True)
+    assert code == -signal.SIGALRM
+    assert out.split() == ["stopping"]
+    assert 0.4 <= elapsed < 5.0
+
+
 def test_a_process_that_stops_in_time_exits_normally_and_is_not_cut_short() -> None:
     code, out, elapsed = _run(2.0, hang=False)
     assert code == 0
@@ -60,7 +69,7 @@ def test_a_process_that_stops_in_time_exits_normally_and_is_not_cut_short() -> N
 
 def test_without_a_deadline_a_stop_signal_arms_nothing() -> None:
     proc = subprocess.Popen(
-        [sys.executable, "-c", _SCRIPT.format(deadline=None, hang=False) + "\nimport signal\n"
+        [sys.executable, "-c", _SCRIPT.format(deadline=None, hang=False, preset=False) + "\nimport signal\n"
          "print(signal.getitimer(signal.ITIMER_REAL)[0], flush=True)"],
         stdout=subprocess.PIPE, text=True,
     )  # fmt: skip
