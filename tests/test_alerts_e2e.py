@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+import samples
 
 from predictor_service import replay
 from predictor_service.alerting import (
@@ -190,10 +191,7 @@ def test_flights_are_cut_after_the_error_first_exceeds_max_target(tmp_path: Path
 # -- real processes ---------------------------------------------------------------------------------------
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+_free_port = samples.free_port
 
 
 def _until(condition: Callable[[], bool], *, timeout_s: float, what: str, poll_s: float = 0.02) -> None:

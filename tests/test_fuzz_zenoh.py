@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+import samples
 import zenoh
 
 from quav_sitl import schema, zenoh_io
@@ -49,18 +50,10 @@ READY_S = 120.0
 # Processes and sessions
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+_free_port = samples.free_port
 
 
-def _until(condition: Callable[[], object], *, timeout_s: float, what: str) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-        time.sleep(0.01)
+_until = samples.wait_until
 
 
 class Proc:

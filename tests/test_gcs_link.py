@@ -19,6 +19,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+import samples
 from mavlink_gcs import Gcs
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -29,10 +30,7 @@ pytestmark = [pytest.mark.timeout(180), pytest.mark.slow]
 HOME = frames.ZURICH
 
 
-def _free_port(kind: int = socket.SOCK_STREAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+_free_port = samples.free_port
 
 
 class Stack:

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import samples
 
 from predictor_service import alerting, service
 from predictor_service.alerting import AlertLevel, AlertState, PushResult, Thresholds, VehicleTracker
@@ -314,10 +315,7 @@ def test_malformed_samples_are_counted_once_logged_per_kind_and_skipped(
 # -- end to end: router, predictor and `quav alerts` as processes ----------------------------------------
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+_free_port = samples.free_port
 
 
 def _wait_port(port: int, deadline: float) -> None:

@@ -250,10 +250,7 @@ def test_the_open_file_cap_holds_a_run_and_its_late_file(tmp_path: Path) -> None
         record.RecordingJoiner(tmp_path, max_open_files=1)
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+_free_port = samples.free_port
 
 
 def _wait_port(port: int, deadline: float) -> None:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -11,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import samples
 
 from firmware_bridge.loopback import fly_loopback
 from firmware_bridge.trajectories import from_params
@@ -20,10 +20,7 @@ from quav_sitl.recording import read_csv_recording
 SCENARIO = "sitl-time-varying"
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+_free_port = samples.free_port
 
 
 def _plant(port: int, *args: str) -> subprocess.Popen:

@@ -15,6 +15,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+import samples
 from pymavlink.dialects.v20 import common as mavlink
 
 from quav_sitl.params import load_setup
@@ -22,11 +23,7 @@ from quav_sitl.physics import hover_speed, steady_voltage
 from quav_sitl.recording import read_csv_recording
 from quav_sitl.sitl import codec
 
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+_free_port = samples.free_port
 
 
 def _hover_controls(scenario: str) -> tuple[float, ...]:

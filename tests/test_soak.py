@@ -40,6 +40,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
+import samples
 
 MINUTES = float(os.environ.get("QUAV_SOAK_MINUTES", "10"))
 pytestmark = [
@@ -56,10 +57,7 @@ RSS_LIMIT_MB = 20.0
 _SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # Linux; Python's socket module lacks the name
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
+_free_port = samples.free_port
 
 
 def _children(parent: int) -> dict[str, int]:

@@ -15,16 +15,13 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+import samples
 
 from quav_sitl import cli, frames, up
 from quav_sitl.options import build_config
 from quav_sitl.zenoh_io import ZenohOptions
 
-
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
+_free_port = samples.free_port
 
 
 def _port_is_free(port: int) -> bool:
