@@ -7,6 +7,7 @@ It exits 0 on SIGINT/SIGTERM, on `stop`, or after `max_runtime_s`; 1 if it canno
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import re
 import sys
@@ -22,7 +23,7 @@ from quav_sitl.options import build_config
 from quav_sitl.process import EXIT_DEADLINE_S, setup_logging, stop_on_signals
 from quav_sitl.zenoh_io import ZenohOptions, describe_zenoh_error, open_session
 
-__all__ = ["RouterConfig", "add_arguments", "main", "run"]
+__all__ = ["RouterConfig", "add_arguments", "listen_endpoints_named", "main", "run"]
 
 _log = logging.getLogger("quav_sitl.router")  # also under python -m
 
@@ -127,16 +128,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def listen_endpoints_named(file: zenoh.Config) -> tuple[str, ...]:
+    """The router listen endpoints a zenoh config names itself; () if it keeps zenoh's default (for a
+    router ``tcp/[::]:7447``, every interface, which the stack never uses unasked: DESIGN.md §9)."""
+    named = file.get_json("listen/endpoints")
+    if named == zenoh.Config().get_json("listen/endpoints"):
+        return ()
+    endpoints = json.loads(named)
+    if isinstance(endpoints, dict):  # per mode: {router: [...], peer: [...]}
+        endpoints = endpoints.get("router", [])
+    return tuple(str(e) for e in endpoints)
+
+
 def _file_sets_listen(config_file: str | None) -> bool:
-    """True if the zenoh config file names its own listen endpoints (zenoh's default for a router is
-    ``tcp/[::]:7447``, every interface, which the stack never uses unasked: DESIGN.md §9)."""
+    """True if the zenoh config file names its own router listen endpoints."""
     if config_file is None:
         return False
     try:
-        endpoints = zenoh.Config.from_file(config_file).get_json("listen/endpoints")
+        return bool(listen_endpoints_named(zenoh.Config.from_file(config_file)))
     except (zenoh.ZError, OSError):
         return False  # the router reports the unreadable file when it opens its session
-    return endpoints != zenoh.Config().get_json("listen/endpoints")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -35,7 +35,6 @@ router` does). `quav up`'s own session (which watches the controllers' livelines
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import os
 import re
@@ -60,6 +59,7 @@ from quav_sitl.options import (
     speed_argument,
     vehicle_id,
 )
+from quav_sitl.router import listen_endpoints_named
 from quav_sitl.zenoh_io import ZenohOptions, describe_zenoh_error
 
 __all__ = ["CHILD_KINDS", "UpConfig", "ZenohRoleConfig", "add_arguments", "config_from_args", "main", "run"]
@@ -112,17 +112,6 @@ def _one_line(message: str) -> str:
     return " ".join(message.split())
 
 
-def _router_listen(file: zenoh.Config) -> tuple[str, ...]:
-    """The listen endpoints a router's config file names; () if it keeps zenoh's default."""
-    named = file.get_json("listen/endpoints")
-    if named == zenoh.Config().get_json("listen/endpoints"):
-        return ()
-    endpoints = json.loads(named)
-    if isinstance(endpoints, dict):  # per mode: {router: [...], peer: [...]}
-        endpoints = endpoints.get("router", [])
-    return tuple(str(e) for e in endpoints)
-
-
 @dataclass(frozen=True)
 class ZenohRoleConfig:
     """Each kind of child's own zenoh config file (as its ``--zenoh-config``), or None: the stack's
@@ -150,7 +139,7 @@ class ZenohRoleConfig:
             except ValueError as exc:
                 raise InvalidValue(kind, f"{path!r}: {exc}") from None
             if kind == "router":
-                object.__setattr__(self, "router_listen", _router_listen(file))
+                object.__setattr__(self, "router_listen", listen_endpoints_named(file))
             elif file.get_json("connect/endpoints") != default_connect:
                 own_connect.add(kind)
         object.__setattr__(self, "own_connect", frozenset(own_connect))
