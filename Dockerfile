@@ -10,7 +10,7 @@
 #      torch>=2.2,<2.14 resolved on PyPI would pull a multi-GB CUDA build.
 #   2. The project's other dependencies, read from pyproject.toml alone (re-run only when it changes),
 #      with the zenoh Python package pinned to the release of the eclipse/zenoh router image that
-#      docker-compose.yml runs (DESIGN.md §6; tests/test_compose.py holds the two equal).
+#      docker-compose.yml runs (docs/design.md §6; tests/test_compose.py holds the two equal).
 #   3. The project itself with pip from the build context (no dev extra). setuptools needs the packages'
 #      sources and README.md (the `readme` of pyproject.toml) to build, so they are copied just before.
 FROM python:3.11-slim-bookworm

@@ -1,4 +1,4 @@
-# The quav SITL stack in containers (DESIGN.md §2, §6, §9): what `quav up` runs as processes, as services.
+# The quav SITL stack in containers (docs/design.md §2, §6, §9): what `quav up` runs as processes, as services.
 #
 #   docker compose up --build     build the image (Dockerfile) and start the stack; Ctrl-C stops it
 #   docker compose down           stop and remove it

@@ -4,7 +4,7 @@
                                 [--lockstep-duration 20] [--skip latency,load,lead,steps,lockstep]
 
 Every phase starts its own `quav router` on a free loopback port (``--zenoh-listen tcp/127.0.0.1:PORT``)
-and connects everything to it explicitly (multicast scouting stays off: `quav_sitl.zenoh_io`), and
+and connects everything to it explicitly (multicast scouting stays off: `quav_sitl.tools.zenoh_io`), and
 waits for readiness (a bound port, a liveliness token, a first message), never a fixed sleep.
 
 - ``latency``: a predictor (``python -m predictor_service``) and this process, which publishes one
@@ -106,7 +106,7 @@ def _router(tmp: Path) -> Iterator[str]:
     port = _free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     proc = _spawn(
-        ["-m", "quav_sitl.cli", "router", "--zenoh-listen", endpoint], log=tmp / f"router-{port}.log"
+        ["-m", "quav_sitl.tools.cli", "router", "--zenoh-listen", endpoint], log=tmp / f"router-{port}.log"
     )
     try:
         _wait_port(port, time.monotonic() + 20)
@@ -183,7 +183,7 @@ def _stats_in_window(log: Path, start_wall: float, end_wall: float) -> dict[str,
 
 def _sample_dict(vehicle: int, run_id: int) -> dict[str, Any]:
     """A hover-like telemetry payload as a dict (fields as `schema.Telemetry`); mutated per sample."""
-    from quav_sitl import schema
+    from quav_sitl.contracts import schema
 
     record = schema.Telemetry(
         vehicle=vehicle, run_id=run_id, seq=0, t_s=0.0, t_us=0, pos_enu_m=(0.0, 0.0, 2.0),
@@ -206,8 +206,8 @@ def _fill(d: dict[str, Any], k: int, err_enu: tuple[float, float, float]) -> byt
 
 def _run_load(endpoint: str, first: int, vehicles: int, max_s: float) -> None:
     """``--role load``: ``vehicles`` hover-like vehicles at 50 Hz, in 10 groups staggered over 20 ms."""
-    from quav_sitl import zenoh_io
-    from quav_sitl.process import stop_on_signals
+    from quav_sitl.tools import zenoh_io
+    from quav_sitl.tools.process import stop_on_signals
 
     rng = np.random.default_rng(first)
     ids = list(range(first, first + vehicles))
@@ -246,7 +246,7 @@ class _Probe:
     """Publishes vehicle 1 from this process and receives its forecasts and alerts (one clock)."""
 
     def __init__(self, session: Any) -> None:
-        from quav_sitl import zenoh_io
+        from quav_sitl.tools import zenoh_io
 
         self.pub = zenoh_io.declare_publisher(session, zenoh_io.telemetry_key(PROBE))
         self.sent_ns: dict[int, int] = {}
@@ -307,7 +307,7 @@ def _percentiles(values: list[float], prefix: str) -> dict[str, Any]:
 
 
 def _latency(tmp: Path, model: str | None, *, seconds: float, load_vehicles: int) -> dict[str, Any]:
-    from quav_sitl import zenoh_io
+    from quav_sitl.tools import zenoh_io
 
     tag = f"load{load_vehicles}"
     with _router(tmp) as endpoint:
@@ -387,9 +387,9 @@ def _latency(tmp: Path, model: str | None, *, seconds: float, load_vehicles: int
 def _lead(tmp: Path, model: str | None, *, thresholds: Any) -> dict[str, Any]:
     from predictor_service import replay
     from predictor_service.alerting import Transition
-    from quav_sitl import zenoh_io
-    from quav_sitl.params import load_setup
-    from quav_sitl.recording import read_csv_recording
+    from quav_sitl.contracts.params import load_setup
+    from quav_sitl.contracts.recording import read_csv_recording
+    from quav_sitl.tools import zenoh_io
 
     scenario = "alert-ramp"
     setup = load_setup(scenario)
@@ -496,11 +496,11 @@ def _steps(tmp: Path, model: str | None, *, thresholds: Any, runs: int = 10) -> 
     from predictor_service.data import derive_features
     from predictor_service.forecaster import Predictor
     from predictor_service.service import PredictorConfig
-    from quav_sitl.recording import read_csv_recording
+    from quav_sitl.contracts.recording import read_csv_recording
 
     data = tmp / "steps.csv"
     subprocess.run(
-        [sys.executable, "-m", "quav_sitl.cli", "dataset", "--scenario", "sitl-time-varying", "--runs",
+        [sys.executable, "-m", "quav_sitl.tools.cli", "dataset", "--scenario", "sitl-time-varying", "--runs",
          str(runs), "--seed", "21", "--out", str(data), "--force", "--no-progress"],
         check=True, capture_output=True,
     )  # fmt: skip
@@ -551,8 +551,8 @@ def _steps(tmp: Path, model: str | None, *, thresholds: Any, runs: int = 10) -> 
 
 def _run_plant(args: list[str]) -> None:
     """``--role plant``: `quav plant` with every integrated tick timed; prints the figures as JSON."""
-    from quav_sitl.cli import main as quav
-    from quav_sitl.sitl import core
+    from quav_sitl.lockstep import core
+    from quav_sitl.tools.cli import main as quav
 
     stamps: list[int] = []
     original = core.SimulatorCore._on_actuators
@@ -579,7 +579,7 @@ def _run_plant(args: list[str]) -> None:
 
 
 def _lockstep(tmp: Path, model: str | None, *, duration: float, with_predictor: bool) -> dict[str, Any]:
-    from quav_sitl import zenoh_io
+    from quav_sitl.tools import zenoh_io
 
     tag = "with" if with_predictor else "without"
     with _router(tmp) as endpoint:

@@ -1,4 +1,4 @@
-"""Closed-loop benchmark: prints one JSON object (DESIGN.md §10; not a timed test).
+"""Closed-loop benchmark: prints one JSON object (docs/design.md §10; not a timed test).
 
 - ``controller_update_us_median``: SMC ``update`` (differentiator included) at 4 kHz (paper mode),
   median over 4,000 ticks of a closed-loop paper-time-varying run; ``..._realistic_us_median`` the same
@@ -22,9 +22,9 @@ import sys
 import time
 
 from firmware_bridge.control import make_controller
-from firmware_bridge.simulate import simulate, state_from_plant
+from firmware_bridge.harness.simulate import simulate, state_from_plant
 from firmware_bridge.trajectories import from_params
-from quav_sitl.params import load_setup
+from quav_sitl.contracts.params import load_setup
 from quav_sitl.physics import Plant, WrenchCommand, rotor_command_from_controls
 
 

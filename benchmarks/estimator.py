@@ -25,8 +25,8 @@ from firmware_bridge.estimation import (
     gps_input_from_sample,
     imu_input_from_sample,
 )
-from quav_sitl.frames import ZURICH
-from quav_sitl.params import load_setup
+from quav_sitl.contracts.frames import ZURICH
+from quav_sitl.contracts.params import load_setup
 from quav_sitl.physics import Plant, RotorCommand, hover_speed, steady_voltage
 
 

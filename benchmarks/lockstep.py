@@ -53,8 +53,8 @@ def _stack(duration: float, state_source: str) -> float:
 
 
 def _raw_plant(port: int, ticks: int) -> None:
+    from quav_sitl.lockstep import codec
     from quav_sitl.physics.sensors import GpsSample, ImuSample
-    from quav_sitl.sitl import codec
 
     mav = codec.endpoint("plant")
     parser = codec.Parser.create()
@@ -84,7 +84,7 @@ def _raw_plant(port: int, ticks: int) -> None:
 
 
 def _raw_controller(port: int) -> None:
-    from quav_sitl.sitl import codec
+    from quav_sitl.lockstep import codec
 
     mav = codec.endpoint("controller")
     parser = codec.Parser.create()

@@ -33,7 +33,7 @@ import time
 
 import numpy as np
 
-from quav_sitl.params import load_setup
+from quav_sitl.contracts.params import load_setup
 from quav_sitl.physics import BatchedPlant, Plant, rotor_command_for_wrench
 
 
@@ -49,8 +49,8 @@ def _median_us(fn, n: int) -> float:
 def _in_flight_tick_us(setup, ticks: int) -> float:
     """Median of advance_tick + sensors per tick while the SITL flight software flies the plant."""
     from firmware_bridge.flight import FlightSoftware
-    from firmware_bridge.loopback import drive
-    from quav_sitl.sitl.core import SimulatorCore
+    from firmware_bridge.lockstep.loopback import drive
+    from quav_sitl.lockstep.core import SimulatorCore
 
     core = SimulatorCore(setup)
     firmware = FlightSoftware(setup, telemetry=False)
@@ -81,7 +81,7 @@ def _in_flight_tick_us(setup, ticks: int) -> float:
 _FIRST_PLANT = """
 import time
 t0 = time.perf_counter()
-from quav_sitl.params import load_setup
+from quav_sitl.contracts.params import load_setup
 from quav_sitl.physics import Plant
 t1 = time.perf_counter()
 plant = Plant(load_setup("sitl-time-varying"), backend="compiled")

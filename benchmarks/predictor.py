@@ -6,7 +6,7 @@ Without ``--data`` it trains on a synthetic dataset (`predictor_service.syntheti
 at 50 Hz), which stands in until `quav dataset` exists. ``train_wall_s`` is the wall time of
 ``quav train`` with its defaults (and ``--budget-s`` if given). Forecast latencies are measured on one
 thread with ``Predictor.forecast``: for the trained model (``forecast_ms_*``) and for the largest model
-within DESIGN.md §8's bounds (hidden 64, 2 layers, lookback 100, 7 features: ``largest_*``), at batch 1
+within docs/design.md §8's bounds (hidden 64, 2 layers, lookback 100, 7 features: ``largest_*``), at batch 1
 (one vehicle) and batch 100. With ``--skip-train`` only the largest model is measured and the headline
 ``forecast_ms_*`` keys report it. ``--keep DIR`` keeps the training run (artifact, report, plots) there.
 """

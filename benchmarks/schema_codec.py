@@ -18,20 +18,35 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from quav_sitl import schema
-from quav_sitl.recording import CsvRecordingWriter
+from quav_sitl.contracts import schema
+from quav_sitl.contracts.recording import CsvRecordingWriter
 
 
 def _telemetry(seq: int) -> schema.Telemetry:
     t_us = seq * 20_000
     return schema.Telemetry(
-        vehicle=1, run_id=42, seq=seq, t_s=t_us / 1e6, t_us=t_us, pos_enu_m=(1.234567, -0.5, 10.0 + seq / 7),
-        vel_enu_mps=(0.1, 0.2, -0.3), ref_enu_m=(1.2, -0.5, 10.0), err_enu_m=(0.034567, 0.0, seq / 7),
-        err_norm_m=0.0345 + seq / 7, euler_rad=(0.01, -0.02, 1.5707963),
+        vehicle=1,
+        run_id=42,
+        seq=seq,
+        t_s=t_us / 1e6,
+        t_us=t_us,
+        pos_enu_m=(1.234567, -0.5, 10.0 + seq / 7),
+        vel_enu_mps=(0.1, 0.2, -0.3),
+        ref_enu_m=(1.2, -0.5, 10.0),
+        err_enu_m=(0.034567, 0.0, seq / 7),
+        err_norm_m=0.0345 + seq / 7,
+        euler_rad=(0.01, -0.02, 1.5707963),
         euler_cmd_rad=(0.011, -0.019, 1.5707963),
-        u1_n=14.715, u2_nm=(0.001, -0.002, 0.0003), mass_hat_kg=1.49, d_hat_f_n=(0.1, -0.05, 0.2),
-        sigma1=(0.01, 0.02, 0.03), sigma2=(0.1, 0.2, 0.3), motor_cmd=(0.51, 0.49, 0.5, 0.52), armed=True,
-        mode="offboard", state_source="estimate",
+        u1_n=14.715,
+        u2_nm=(0.001, -0.002, 0.0003),
+        mass_hat_kg=1.49,
+        d_hat_f_n=(0.1, -0.05, 0.2),
+        sigma1=(0.01, 0.02, 0.03),
+        sigma2=(0.1, 0.2, 0.3),
+        motor_cmd=(0.51, 0.49, 0.5, 0.52),
+        armed=True,
+        mode="offboard",
+        state_source="estimate",
     )
 
 

@@ -7,7 +7,7 @@ between ticks. A request is checked at once against the last tick's state (the `
 is accepted and, if not, why, for the COMMAND_ACK and a STATUSTEXT) and takes effect on the next tick,
 which plans it from that tick's sim time and estimate.
 
-Modes are PX4's (DESIGN.md §5): AUTO.LOITER (hold where the mode began), AUTO.TAKEOFF (a vertical climb
+Modes are PX4's (docs/design.md §5): AUTO.LOITER (hold where the mode began), AUTO.TAKEOFF (a vertical climb
 at MPC_TKO_SPEED to the take-off height, then hold), AUTO.LAND (a descent at MPC_LAND_SPEED to the
 ground; the land detector ends it), AUTO.RTL (climb to RTL_RETURN_ALT, fly home at MPC_XY_CRUISE, land),
 AUTO.MISSION (the scenario's own trajectory, or an uploaded mission flown on the smooth minimum-jerk
@@ -30,8 +30,8 @@ from typing import Any
 from firmware_bridge.control.protocol import ReferencePoint, Vec3
 from firmware_bridge.settings import FlightSettings
 from firmware_bridge.trajectories import MinimumJerkWaypoints, MinimumSnapWaypoints, Trajectory
-from quav_sitl import frames
-from quav_sitl.params import Motor
+from quav_sitl.contracts import frames
+from quav_sitl.contracts.params import Motor
 
 MODE_LOITER = "AUTO.LOITER"
 MODE_TAKEOFF = "AUTO.TAKEOFF"
@@ -423,7 +423,7 @@ class Commander:
             self.reference = Hold(initial_enu_m, yaw_rad)
 
     def join(self, pos_enu_m: Vec3, yaw_rad: float, *, airborne: bool) -> None:
-        """DESIGN.md §5: a controller started mid-run holds where the vehicle is, armed if airborne."""
+        """docs/design.md §5: a controller started mid-run holds where the vehicle is, armed if airborne."""
         self._reset_common(pos_enu_m, yaw_rad)
         self.detector.reset(landed=not airborne)
         self.armed, self.mode = airborne, MODE_LOITER

@@ -1,13 +1,14 @@
-"""`quav controller` (`python -m firmware_bridge`): the flight firmware as a process (DESIGN.md §5).
+"""`quav controller` (`python -m firmware_bridge`): the flight firmware as a process (docs/design.md §5).
 
 It connects to the plant on TCP 4560+i as PX4 does (a client, retrying with back-off), sends HEARTBEAT at
 start and at 1 Hz of wall time, and answers every HIL_SENSOR with exactly one HIL_ACTUATOR_CONTROLS
-(the per-tick logic is `FlightSoftware`). When the plant goes away it waits and reconnects; a reset bit
+(the per-tick logic is `FlightSoftware`; the socket loop is `firmware_bridge.lockstep.link`). When the plant
+goes away it waits and reconnects; a reset bit
 re-initialises it. Telemetry goes to zenoh ``quav/{v}/telemetry`` (never blocking: DROP) and, with
 ``--record``, to a CSV file.
 
 The ground-station link (`firmware_bridge.gcs.station`) runs in the same loop, between ticks: every
-`_GCS_PERIOD_S` of wall time, and while the controller waits for the plant. Its endpoints are the
+`link.GCS_PERIOD_S` of wall time, and while the controller waits for the plant. Its endpoints are the
 ``--gcs`` URLs (default ``udpout:127.0.0.1:14550`` and ``udpout:127.0.0.1:14540+i``); predictor alerts
 on ``quav/{v}/alerts`` reach it as STATUSTEXT.
 """
@@ -16,16 +17,19 @@ from __future__ import annotations
 
 import argparse
 import logging
-import socket
 import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from quav_sitl import schema
-from quav_sitl.config import InvalidValue
-from quav_sitl.options import (
+from firmware_bridge.lockstep import link
+from quav_sitl.contracts import schema
+from quav_sitl.contracts.config import InvalidValue
+from quav_sitl.contracts.params import load_setup
+from quav_sitl.contracts.recording import CsvRecordingWriter
+from quav_sitl.lockstep import codec
+from quav_sitl.tools.options import (
     GCS_INSTANCE_BASE_PORT,
     GCS_PORT,
     build_config,
@@ -33,15 +37,7 @@ from quav_sitl.options import (
     plant_port,
     vehicle_id,
 )
-from quav_sitl.params import load_setup
-from quav_sitl.recording import CsvRecordingWriter
-from quav_sitl.sitl import codec
-from quav_sitl.zenoh_io import ZenohOptions
-
-_POLL_S = 0.05
-_BACKOFF_INITIAL_S = 0.05
-_BACKOFF_MAX_S = 1.0
-_GCS_PERIOD_S = 0.005
+from quav_sitl.tools.zenoh_io import ZenohOptions
 
 
 @dataclass(frozen=True)
@@ -69,7 +65,7 @@ class ControllerConfig:
             raise InvalidValue("state_source", f"must be 'estimate' or 'truth', got {self.state_source!r}")
         if self.instance < 0:
             raise InvalidValue("instance", f"must be >= 0, got {self.instance}")
-        from firmware_bridge.gcs.link import Url, UrlError
+        from quav_sitl.contracts.urls import Url, UrlError
 
         for url in self.gcs:
             try:
@@ -95,10 +91,12 @@ class ControllerConfig:
 
 
 class _TelemetrySink:
+    """Telemetry to zenoh (never blocking) and, with ``--record``, to a CSV file per run."""
+
     def __init__(self, config: ControllerConfig, session: Any) -> None:
         self.publisher = None
         if session is not None:
-            from quav_sitl import zenoh_io
+            from quav_sitl.tools import zenoh_io
 
             self.publisher = zenoh_io.declare_publisher(session, zenoh_io.telemetry_key(config.vehicle_id))
         self.path = config.record
@@ -130,39 +128,6 @@ class _TelemetrySink:
             self.writer.close()
 
 
-def _connect(
-    host: str, port: int, stop: threading.Event, log: logging.Logger, pump: Any = None
-) -> socket.socket | None:
-    """Connect as PX4 does: retry until the plant listens (back-off up to 1 s), or ``stop``.
-    While it waits, ``pump`` (the ground-station link) keeps being served."""
-    delay = _BACKOFF_INITIAL_S
-    logged = False
-    while not stop.is_set():
-        try:
-            sock = socket.create_connection((host, port), timeout=1.0)
-        except OSError:
-            if not logged:
-                log.info("waiting for the plant on tcp %s:%d", host, port)
-                logged = True
-            _wait(stop, delay, pump)
-            delay = min(_BACKOFF_MAX_S, delay * 2)
-            continue
-        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        sock.settimeout(_POLL_S)
-        return sock
-    return None
-
-
-def _wait(stop: threading.Event, seconds: float, pump: Any) -> None:
-    if pump is None:
-        stop.wait(seconds)
-        return
-    end = time.monotonic() + seconds
-    while not stop.is_set() and time.monotonic() < end:
-        pump.service()
-        stop.wait(min(0.02, max(0.0, end - time.monotonic())))
-
-
 def _ground_station(config: ControllerConfig, firmware: Any, session: Any, log: logging.Logger) -> Any:
     urls = config.gcs_urls
     if not urls:
@@ -173,7 +138,7 @@ def _ground_station(config: ControllerConfig, firmware: Any, session: Any, log: 
     key = read_signing_key(config.signing_key) if config.signing_key is not None else None
     channel = None
     if session is not None:
-        from quav_sitl import zenoh_io
+        from quav_sitl.tools import zenoh_io
 
         channel = zenoh_io.declare_subscriber_channel(
             session, zenoh_io.alerts_key(config.vehicle_id), capacity=256
@@ -209,13 +174,22 @@ def fly(config: ControllerConfig, *, stop: threading.Event, session: Any = None)
         timer.start()
     try:
         while not stop.is_set():
-            sock = _connect(config.host, config.tcp_port, stop, log, station)
+            sock = link.connect(config.host, config.tcp_port, stop, log, station)
             if sock is None:
                 break
             log.info("connected to the plant on tcp %s:%d", config.host, config.tcp_port)
             parser = codec.Parser.create()
             try:
-                _serve_connection(sock, firmware, parser, sink, config, stop, log, station)
+                link.serve_connection(
+                    sock,
+                    firmware,
+                    parser,
+                    sink,
+                    duration_s=config.duration_s,
+                    stop=stop,
+                    log=log,
+                    station=station,
+                )
             finally:
                 sock.close()
             for kind, count in parser.rejected.items():
@@ -232,70 +206,15 @@ def fly(config: ControllerConfig, *, stop: threading.Event, session: Any = None)
     return 0
 
 
-def _serve_connection(
-    sock: socket.socket,
-    firmware: Any,
-    parser: codec.Parser,
-    sink: _TelemetrySink,
-    config: ControllerConfig,
-    stop: threading.Event,
-    log: logging.Logger,
-    station: Any = None,
-) -> None:
-    try:
-        sock.sendall(firmware.on_connect())
-    except OSError:
-        return
-    next_heartbeat = time.monotonic() + 1.0
-    next_gcs = 0.0
-    while not stop.is_set():
-        now = time.monotonic()
-        if now >= next_heartbeat:
-            sock.sendall(codec.encode_heartbeat(firmware.mav))
-            next_heartbeat = now + 1.0
-        if station is not None and now >= next_gcs:
-            station.service(now)
-            next_gcs = now + _GCS_PERIOD_S
-        try:
-            data = sock.recv(65536)
-        except TimeoutError:
-            continue
-        except OSError:
-            data = b""
-        if not data:
-            log.info("the plant went away; reconnecting")
-            return
-        out = b""
-        for msg in parser.feed(data):
-            out += firmware.handle(msg)
-        if out:
-            try:
-                sock.sendall(out)
-            except OSError:
-                log.info("the plant went away; reconnecting")
-                return
-        samples = firmware.take_telemetry()
-        if samples:
-            sink.emit(samples)
-        state = firmware.last_state
-        if (
-            config.duration_s is not None
-            and state is not None
-            and state.t_s + firmware.dt_s >= config.duration_s
-        ):
-            log.info("duration reached (%.3f s of sim time)", state.t_s + firmware.dt_s)
-            stop.set()
-
-
 def main(config: ControllerConfig, *, stop: threading.Event | None = None) -> int:
     """`quav controller`: fly until SIGINT/SIGTERM, ``stop``, or a bound in the config."""
-    from quav_sitl.process import EXIT_DEADLINE_S, setup_logging, stop_on_signals
+    from quav_sitl.tools.process import EXIT_DEADLINE_S, setup_logging, stop_on_signals
 
     setup_logging(config.log_level, name="quav.controller")
     with stop_on_signals(stop, exit_deadline_s=EXIT_DEADLINE_S) as stopping:
         if not config.publish_telemetry:
             return fly(config, stop=stopping)
-        from quav_sitl import zenoh_io
+        from quav_sitl.tools import zenoh_io
 
         key = zenoh_io.alive_key(config.vehicle_id, "controller")
         with zenoh_io.alive_session(config.zenoh, key) as session:

@@ -3,11 +3,12 @@
 `FlightSoftware` takes the simulator's decoded MAVLink messages and returns bytes to send back: on each
 HIL_SENSOR it updates the state estimate (or takes the truth that came with the tick), samples the
 reference, runs the controller and the allocation, and answers with exactly one HIL_ACTUATOR_CONTROLS
-carrying that HIL_SENSOR's ``time_usec`` (DESIGN.md §5). No sockets, clocks or files: the process shell
-(`firmware_bridge.controller`) and the loopback harness (`firmware_bridge.loopback`) do the I/O, which is
+carrying that HIL_SENSOR's ``time_usec`` (docs/design.md §5). No sockets, clocks or files: the process shell
+(`firmware_bridge.controller`) and the loopback harness (`firmware_bridge.lockstep.loopback`) do the I/O,
+which is
 why a SITL run and an in-process run of the same scenario and seed are the same flight, bit for bit.
 
-Starts and restarts (DESIGN.md §5): a HIL_SENSOR with the reset bit starts a new run (estimator,
+Starts and restarts (docs/design.md §5): a HIL_SENSOR with the reset bit starts a new run (estimator,
 controller and reference restart; the scenario arms and flies if it autostarts). A first HIL_SENSOR
 without it means this controller joined a run in progress: it initialises from the sensors and, if the
 vehicle is airborne, takes over in AUTO.LOITER at the current position, armed; on the ground it waits
@@ -29,9 +30,9 @@ from firmware_bridge.control.protocol import ControlCommand, ReferencePoint, Veh
 from firmware_bridge.estimation import gps_input_from_message, imu_input_from_message, make_estimator
 from firmware_bridge.settings import FlightSettings
 from firmware_bridge.trajectories import from_params
-from quav_sitl import frames, schema
-from quav_sitl.params import Setup
-from quav_sitl.sitl import codec
+from quav_sitl.contracts import frames, schema
+from quav_sitl.contracts.params import Setup
+from quav_sitl.lockstep import codec
 
 __all__ = ["MODE_LOITER", "MODE_MISSION", "FlightSoftware", "Hold"]
 
@@ -75,7 +76,7 @@ class FlightSoftware:
         self.allocator = Allocator(setup.vehicle)
         self.n_motors = len(setup.vehicle.rotors)
         self.mav = codec.endpoint("controller", system_id=vehicle_id)
-        self.home = home  # the geodetic origin of the local ENU frame (DESIGN.md §2: spawn point)
+        self.home = home  # the geodetic origin of the local ENU frame (docs/design.md §2: spawn point)
         self.estimator = make_estimator(state_source, home=home)
         self.counters: Counter[str] = Counter()
         self.run_id = 0
@@ -321,7 +322,7 @@ class FlightSoftware:
         return thrust / force
 
     def _join_in_flight(self, est: Any) -> None:
-        """DESIGN.md §5: a controller started mid-run holds where the vehicle is if it is airborne, with
+        """docs/design.md §5: a controller started mid-run holds where the vehicle is if it is airborne, with
         its mass estimate (the SMC's m̂) from the thrust hold rather than the configured take-off mass."""
         self.controller.reset()
         self.join_mass_kg = self._measured_mass_kg()

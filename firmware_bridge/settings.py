@@ -6,7 +6,7 @@ MAVSDK or QGroundControl read them) takes effect on the next control step. The d
 PX4 has the setting, except where noted (`FlightSettings` field comments).
 
 Times are sim seconds for flight events (land detector, auto-disarm) and wall seconds for what concerns
-a wall-clock peer (ground-station link loss, offboard setpoint loss; DESIGN.md §2).
+a wall-clock peer (ground-station link loss, offboard setpoint loss; docs/design.md §2).
 """
 
 from __future__ import annotations

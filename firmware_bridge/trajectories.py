@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from typing import Protocol
 
 from firmware_bridge.control.protocol import ReferencePoint, Vec3
-from quav_sitl.params import HoverReference, Reference, SpiralReference, WaypointsReference
+from quav_sitl.contracts.params import HoverReference, Reference, SpiralReference, WaypointsReference
 
 
 class Trajectory(Protocol):

@@ -31,7 +31,7 @@ from typing import Protocol
 import numpy as np
 
 from predictor_service.features import DERIVED
-from quav_sitl import schema
+from quav_sitl.contracts import schema
 
 __all__ = [
     "FORECAST_DECIMALS",

@@ -198,7 +198,7 @@ class Lstm:
 
 
 def default_space(feature_sets: Sequence[str] = ("err_norm",)) -> tuple[Dimension, ...]:
-    """The searched hyper-parameters within DESIGN.md §8's bounds (features only with several sets)."""
+    """The searched hyper-parameters within docs/design.md §8's bounds (features only with several sets)."""
     space = [
         Dimension("hidden_size", *BOUNDS["hidden_size"], kind="int"),
         Dimension("num_layers", *BOUNDS["num_layers"], kind="int"),

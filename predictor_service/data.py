@@ -1,4 +1,4 @@
-"""Datasets for the predictor: recordings → flights → splits → windows (DESIGN.md §7, §8).
+"""Datasets for the predictor: recordings → flights → splits → windows (docs/design.md §7, §8).
 
 - A dataset is one or more CSV recordings (or directories of them) in the shared column schema. One
   flight = one (vehicle, run_id); its rows are sorted by ``t_us``. Rows whose target or any available
@@ -31,7 +31,7 @@ from types import MappingProxyType
 import numpy as np
 
 from predictor_service.features import DERIVED
-from quav_sitl.recording import read_csv_recording
+from quav_sitl.contracts.recording import read_csv_recording
 
 __all__ = [
     "FEATURE_SETS",
@@ -51,7 +51,7 @@ __all__ = [
 ]
 
 TARGET = "err_norm_m"
-MAX_LOOKBACK = 100  # DESIGN.md §8's upper bound; evaluation origins start here for every model
+MAX_LOOKBACK = 100  # docs/design.md §8's upper bound; evaluation origins start here for every model
 FEATURE_SETS: Mapping[str, tuple[str, ...]] = MappingProxyType(
     {
         "err_norm": (TARGET,),
@@ -263,7 +263,7 @@ def _as_series(flight: Flight) -> Series:
 
 
 def paper_split(flights: Sequence[Flight], *, train_fraction: float = 0.7) -> Split:
-    """Per flight, the first ``train_fraction`` trains and the rest tests (DESIGN.md §3 item 15)."""
+    """Per flight, the first ``train_fraction`` trains and the rest tests (docs/design.md §3 item 15)."""
     if not 0 < train_fraction < 1:
         raise ValueError(f"train_fraction must be in (0, 1), got {train_fraction}")
     train: list[Series] = []

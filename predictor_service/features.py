@@ -1,6 +1,6 @@
 """Derived input features: functions of telemetry fields, defined once for training and for the service.
 
-A model's features are recording columns (``err_enu_m_0`` …, DESIGN.md §7) or one of `DERIVED`, computed
+A model's features are recording columns (``err_enu_m_0`` …, docs/design.md §7) or one of `DERIVED`, computed
 from such columns by the same scalar function on one telemetry record's floats (`alerting.feature_reader`,
 online) and, element by element, on a recording's columns (`Derived.on_arrays`, in `data.load_flights`
 for training), so that both give the same bits. They are horizontal magnitudes: a lateral

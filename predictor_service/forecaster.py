@@ -3,7 +3,7 @@
 ``Predictor.load(dir).forecast(windows)`` takes raw windows ``(B, lookback, F)`` in the card's feature
 order (or ``(B, lookback)`` when the model has one feature) and returns ``(B, horizon)`` float64 forecasts
 of ``err_norm_m`` in metres, the i-th column ``(i + 1) * dt_s`` seconds after the window's last sample.
-All vehicles go through one batched pass. Loading sets torch to one thread (DESIGN.md §8).
+All vehicles go through one batched pass. Loading sets torch to one thread (docs/design.md §8).
 
 `Predictor.load_default()` loads the model shipped in the package (``predictor_service/models/default``,
 produced by the command in ``predictor_service/README.md``).
@@ -70,7 +70,7 @@ class Predictor:
 
     def forecast(self, windows: np.ndarray) -> np.ndarray:
         """``(B, lookback, F)`` (or ``(B, lookback)`` for one feature) → ``(B, horizon)``, at least 0: the
-        target is the norm ‖P − P_d‖ (DESIGN.md §3 item 15), and a linear head can dip below it."""
+        target is the norm ‖P − P_d‖ (docs/design.md §3 item 15), and a linear head can dip below it."""
         x = np.asarray(windows, dtype=np.float32)
         if x.ndim == 2 and len(self.features) == 1:
             x = x[:, :, None]

@@ -34,7 +34,7 @@ __all__ = [
     "train_lstm",
 ]
 
-# DESIGN.md §8's search bounds (inclusive); learning rate and epochs are this module's choice.
+# docs/design.md §8's search bounds (inclusive); learning rate and epochs are this module's choice.
 BOUNDS: Mapping[str, tuple[float, float]] = MappingProxyType(
     {
         "hidden_size": (8, 64),

@@ -1,4 +1,4 @@
-"""`quav predictor` (`python -m predictor_service`): online forecasts and alerts over zenoh (DESIGN.md §8).
+"""`quav predictor` (`python -m predictor_service`): online forecasts and alerts (docs/design.md §8).
 
 It loads an artifact (the packaged default unless ``model_dir`` is given), subscribes to
 ``quav/*/telemetry`` (or ``quav/{v}/telemetry`` for each of ``vehicles``) through a channel, and runs
@@ -31,10 +31,10 @@ from typing import Any
 import orjson
 
 from predictor_service.alerting import Thresholds, VehicleForecast, VehicleTracker, forecast_pending
-from quav_sitl import schema
-from quav_sitl.config import InvalidValue
-from quav_sitl.options import build_config
-from quav_sitl.zenoh_io import ZenohOptions
+from quav_sitl.contracts import schema
+from quav_sitl.contracts.config import InvalidValue
+from quav_sitl.tools.options import build_config
+from quav_sitl.tools.zenoh_io import ZenohOptions
 
 __all__ = ["PredictorConfig", "add_arguments", "main", "run"]
 
@@ -154,7 +154,7 @@ class _Outputs:
     def ensure(self, vehicle: int) -> None:
         if vehicle in self.by_vehicle:
             return
-        from quav_sitl import zenoh_io
+        from quav_sitl.tools import zenoh_io
 
         self.by_vehicle[vehicle] = (
             zenoh_io.declare_publisher(self.session, zenoh_io.forecast_key(vehicle)),  # batched: 5,000/s
@@ -213,7 +213,7 @@ class _Outputs:
 
 def serve(config: PredictorConfig, *, stop: threading.Event, session: Any, model: Any) -> int:
     """The event loop: until `stop` or `max_runtime_s`."""
-    from quav_sitl import zenoh_io
+    from quav_sitl.tools import zenoh_io
 
     log = logging.getLogger("quav.predictor")
     tracker = VehicleTracker(
@@ -312,7 +312,7 @@ def serve(config: PredictorConfig, *, stop: threading.Event, session: Any, model
 
 @functools.lru_cache(maxsize=1024)  # the keys are few; bounded against a flood of distinct ones
 def _vehicle_of_key(key: str) -> int | None:
-    from quav_sitl import zenoh_io
+    from quav_sitl.tools import zenoh_io
 
     return zenoh_io.vehicle_from_key(key)
 
@@ -328,8 +328,8 @@ def _wait_and_drain(subscriber: Any, stop: threading.Event) -> list[Any]:
 def main(config: PredictorConfig, *, stop: threading.Event | None = None) -> int:
     """`quav predictor`: serve until SIGINT/SIGTERM, ``stop``, or ``max_runtime_s``."""
     from predictor_service.artifacts import ArtifactError
-    from quav_sitl import zenoh_io
-    from quav_sitl.process import EXIT_DEADLINE_S, setup_logging, stop_on_signals
+    from quav_sitl.tools import zenoh_io
+    from quav_sitl.tools.process import EXIT_DEADLINE_S, setup_logging, stop_on_signals
 
     log = setup_logging(config.log_level, name="quav.predictor")
     try:
@@ -390,6 +390,6 @@ def run(args: argparse.Namespace) -> int:
 if __name__ == "__main__":  # the same as `quav predictor`
     import sys
 
-    from quav_sitl.cli import main as quav
+    from quav_sitl.tools.cli import main as quav
 
     sys.exit(quav(["predictor", *sys.argv[1:]]))

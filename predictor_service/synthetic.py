@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from quav_sitl import schema
-from quav_sitl.recording import CsvRecordingWriter
+from quav_sitl.contracts import schema
+from quav_sitl.contracts.recording import CsvRecordingWriter
 
 __all__ = ["flight_error", "write_synthetic_dataset"]
 

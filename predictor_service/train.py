@@ -1,4 +1,4 @@
-"""`quav train`: the PSO-LSTM pipeline, its baselines and its report (DESIGN.md §8, issue 7).
+"""`quav train`: the PSO-LSTM pipeline, its baselines and its report (docs/design.md §8, issue 7).
 
     quav train --data FILE [--data FILE ...] --out DIR [--budget-s S] [--seed N] [--particles P]
                [--iterations K] [--set key=value ...]
@@ -38,8 +38,8 @@ from typing import Any, Literal
 
 import numpy as np
 
-from quav_sitl.config import InvalidValue
-from quav_sitl.options import build_config
+from quav_sitl.contracts.config import InvalidValue
+from quav_sitl.tools.options import build_config
 
 __all__ = ["TrainConfig", "add_arguments", "main", "run"]
 
@@ -62,7 +62,7 @@ class TrainConfig:
     windows_per_epoch: int = 2048
     linear_orders: tuple[int, ...] = (5, 10, 20, 50, 100)
     max_error_m: float | None = None  # cut a flight after its error first exceeds this (a lost vehicle)
-    # narrower upper bounds for the search (inference cost online); DESIGN.md §8's bounds by default
+    # narrower upper bounds for the search (inference cost online); docs/design.md §8's bounds by default
     hidden_size_max: int = 64
     num_layers_max: int = 2
     lookback_max: int = 100
@@ -154,7 +154,7 @@ def main(config: TrainConfig) -> int:
     """Run the pipeline; 0 on success, 1 on a data error (logged)."""
     import torch
 
-    from quav_sitl.process import setup_logging
+    from quav_sitl.tools.process import setup_logging
 
     torch.set_num_threads(1)
     log = setup_logging(config.log_level, name=_LOG_NAME)

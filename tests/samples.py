@@ -6,7 +6,7 @@ import socket
 import time
 from collections.abc import Callable
 
-from quav_sitl import schema
+from quav_sitl.contracts import schema
 
 TELEMETRY_STEP_US = 20_000  # 50 Hz
 

@@ -36,8 +36,8 @@ from predictor_service.alerting import (
     forecast_pending,
 )
 from predictor_service.forecaster import Predictor
-from quav_sitl import schema
-from quav_sitl.params import load_setup
+from quav_sitl.contracts import schema
+from quav_sitl.contracts.params import load_setup
 
 REPO = Path(__file__).resolve().parents[1]
 THRESHOLDS = Thresholds(warning_m=0.3, critical_m=1.0, clear_m=0.2)
@@ -150,7 +150,7 @@ def test_lead_time_is_measured_from_the_alert_active_at_the_crossing() -> None:
 
 def test_derived_features_are_the_same_in_training_and_online(tmp_path: Path) -> None:
     from predictor_service import data
-    from quav_sitl.recording import CsvRecordingWriter
+    from quav_sitl.contracts.recording import CsvRecordingWriter
 
     rng = np.random.default_rng(1)
     records = [
@@ -171,7 +171,7 @@ def test_derived_features_are_the_same_in_training_and_online(tmp_path: Path) ->
 
 def test_flights_are_cut_after_the_error_first_exceeds_max_target(tmp_path: Path) -> None:
     from predictor_service import data
-    from quav_sitl.recording import CsvRecordingWriter
+    from quav_sitl.contracts.recording import CsvRecordingWriter
 
     columns = schema.columns(schema.Telemetry)
     path = tmp_path / "runaway.csv"
@@ -265,7 +265,7 @@ def _stack(tmp: Path) -> Iterator[_Stack]:
     port = _free_port()
     stack.endpoint = f"tcp/127.0.0.1:{port}"
     try:
-        stack.spawn("router", ["-m", "quav_sitl.cli", "router", "--zenoh-listen", stack.endpoint])
+        stack.spawn("router", ["-m", "quav_sitl.tools.cli", "router", "--zenoh-listen", stack.endpoint])
         _until(lambda: _port_open(port), timeout_s=20, what="the router's port")
         yield stack
     finally:
@@ -284,7 +284,7 @@ class _Watcher:
     """A zenoh client in the test: alerts, forecasts and telemetry of vehicle 1, with arrival order."""
 
     def __init__(self, session: Any) -> None:
-        from quav_sitl import zenoh_io
+        from quav_sitl.tools import zenoh_io
 
         self.session = session
         self.lock = threading.Lock()
@@ -333,7 +333,7 @@ class _Watcher:
 
 @contextmanager
 def _watcher(endpoint: str) -> Iterator[_Watcher]:
-    from quav_sitl import zenoh_io
+    from quav_sitl.tools import zenoh_io
 
     with zenoh_io.open_session(zenoh_io.ZenohOptions(connect=(endpoint,))) as session:
         assert session.wait_open(timeout_s=20), "the test's zenoh session did not open"
@@ -345,7 +345,7 @@ def _watcher(endpoint: str) -> Iterator[_Watcher]:
 
 
 def _recorded(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    from quav_sitl.recording import read_csv_recording
+    from quav_sitl.contracts.recording import read_csv_recording
 
     rec = read_csv_recording(path)
     return np.asarray(rec.data["t_s"]), np.asarray(rec.data["err_norm_m"])

@@ -11,10 +11,10 @@ from typing import Any
 
 import pytest
 
-from quav_sitl import cli
-from quav_sitl.config import ConfigError
-from quav_sitl.options import add_common_arguments, build_config
-from quav_sitl.zenoh_io import ZenohOptions
+from quav_sitl.contracts.config import ConfigError
+from quav_sitl.tools import cli
+from quav_sitl.tools.options import add_common_arguments, build_config
+from quav_sitl.tools.zenoh_io import ZenohOptions
 
 NAMES = [c.name for c in cli.SUBCOMMANDS]
 
@@ -52,7 +52,7 @@ def test_each_subcommand_help_explains_itself(name: str, capsys: pytest.CaptureF
 def test_an_unimplemented_subcommand_says_so_and_exits_2(
     monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    """Every subcommand of DESIGN.md §9 has a module now; the mechanism stays for new ones."""
+    """Every subcommand of docs/design.md §9 has a module now; the mechanism stays for new ones."""
     future = cli.Subcommand("fly", "a future command", "Fly somewhere.", None, 42)
     monkeypatch.setattr(cli, "SUBCOMMANDS", (*cli.SUBCOMMANDS, future))
     assert cli.main(["fly"]) == 2
@@ -113,7 +113,7 @@ def test_console_script_and_python_m_entry_points() -> None:
 
 def test_help_does_not_import_heavy_packages() -> None:
     code = (
-        "import sys; from quav_sitl import cli\n"
+        "import sys; from quav_sitl.tools import cli\n"
         "try:\n    cli.main(['--help'])\nexcept SystemExit:\n    pass\n"
         "print(sorted(m for m in ('torch', 'zenoh', 'matplotlib', 'firmware_bridge', 'predictor_service')"
         " if m in sys.modules))"

@@ -17,10 +17,10 @@ import pytest
 
 from firmware_bridge import commander as cm
 from firmware_bridge.flight import FlightSoftware
-from firmware_bridge.loopback import drive
+from firmware_bridge.lockstep.loopback import drive
 from firmware_bridge.settings import FlightSettings
-from quav_sitl.params import load_setup
-from quav_sitl.sitl.core import SimulatorCore
+from quav_sitl.contracts.params import load_setup
+from quav_sitl.lockstep.core import SimulatorCore
 
 
 @dataclass

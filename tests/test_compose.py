@@ -1,9 +1,9 @@
 """docker-compose.yml, Dockerfile and .dockerignore (issue 9 item 2), checked without docker.
 
 The files are parsed, and what they would run is checked against the project's own contracts so that
-they cannot drift: every service's command is parsed by `quav_sitl.cli.subcommand_parser` and turned
+they cannot drift: every service's command is parsed by `quav_sitl.tools.cli.subcommand_parser` and turned
 into the process's config by `build_config` (as `quav NAME` would), with the compose variables at their
-defaults and at other values; ports and vehicle numbering come from `quav_sitl.options`; the zenoh image
+defaults and at other values; ports and vehicle numbering come from `quav_sitl.tools.options`; the zenoh image
 follows the installed eclipse-zenoh; the entrypoint wrappers and healthchecks are run here (a stub
 `quav`, real sockets). The compose file needs PyYAML: without it those tests are skipped.
 """
@@ -29,10 +29,10 @@ from typing import Any
 import pytest
 from packaging.specifiers import SpecifierSet
 
-from quav_sitl import options
-from quav_sitl.cli import subcommand_parser
-from quav_sitl.options import build_config
-from quav_sitl.zenoh_io import ZenohOptions
+from quav_sitl.tools import options
+from quav_sitl.tools.cli import subcommand_parser
+from quav_sitl.tools.options import build_config
+from quav_sitl.tools.zenoh_io import ZenohOptions
 
 ROOT = Path(__file__).resolve().parents[1]
 COMPOSE = ROOT / "docker-compose.yml"
@@ -48,7 +48,7 @@ TORCH_INDEX = "https://download.pytorch.org/whl/cpu"
 
 # The process config each subcommand's `run` builds from its arguments.
 CONFIGS = {
-    "plant": ("quav_sitl.sitl.server", "PlantConfig"),
+    "plant": ("quav_sitl.lockstep.server", "PlantConfig"),
     "controller": ("firmware_bridge.controller", "ControllerConfig"),
     "predictor": ("predictor_service.service", "PredictorConfig"),
 }

@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from firmware_bridge.control.allocation import Allocator
-from quav_sitl.params import load_vehicle
+from quav_sitl.contracts.params import load_vehicle
 
 VEHICLES = ["paper-plus", "px4-quadx"]
 

@@ -1,4 +1,4 @@
-"""The controller's scalar attitude model against the reference `quav_sitl.euler_lagrange`."""
+"""The controller's scalar attitude model against the reference `quav_sitl.physics.euler_lagrange`."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from firmware_bridge.control import attitude_model as am
-from quav_sitl import euler_lagrange as el
+from quav_sitl.physics import euler_lagrange as el
 
 angle = st.floats(min_value=-1.2, max_value=1.2)
 rate = st.floats(min_value=-5.0, max_value=5.0)

@@ -16,7 +16,7 @@ from firmware_bridge.control import (
     VehicleState,
     make_controller,
 )
-from quav_sitl.params import load_gains, load_vehicle
+from quav_sitl.contracts.params import load_gains, load_vehicle
 
 VEHICLE = load_vehicle("paper-plus")
 SPECS = ["smc", "pid", "se3", "firmware_bridge.control.smc:SlidingModeController"]
@@ -69,7 +69,9 @@ def test_contract(spec: str, gains: str, mode: str, rate_hz: int) -> None:
 
 @pytest.mark.parametrize("spec", SPECS[:3])
 @pytest.mark.parametrize(("gains", "mode", "rate_hz"), SETUPS)
-def test_a_measured_mass_sets_the_hover_thrust_until_reset(spec: str, gains: str, mode: str, rate_hz: int) -> None:
+def test_a_measured_mass_sets_the_hover_thrust_until_reset(
+    spec: str, gains: str, mode: str, rate_hz: int
+) -> None:
     """`set_mass_estimate` (a controller joining a flight measures the mass): hover thrust m·g at once;
     a non-finite mass changes nothing; reset() goes back to the configured mass."""
     ctrl = _build(spec, gains, mode, rate_hz)
@@ -136,7 +138,7 @@ def test_bad_controller_specs_fail_clearly() -> None:
     ],
 )
 def test_baseline_gain_tables_are_validated(overrides, message: str) -> None:
-    from quav_sitl.config import ConfigError
+    from quav_sitl.contracts.config import ConfigError
 
     with pytest.raises(ConfigError) as info:
         load_gains("paper", overrides=overrides)

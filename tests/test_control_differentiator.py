@@ -1,4 +1,4 @@
-"""The finite-time differentiator of eq. 59 (DESIGN.md §3 item 12)."""
+"""The finite-time differentiator of eq. 59 (docs/design.md §3 item 12)."""
 
 from __future__ import annotations
 
@@ -62,7 +62,7 @@ def test_ramp_hold_beats_staircase_at_250_hz() -> None:
 
 
 def test_starts_at_first_sample() -> None:
-    """x1(0) = v(0) (DESIGN.md §3 item 12): no x3 peak in the hundreds on a signal with v(0) ≠ 0."""
+    """x1(0) = v(0) (docs/design.md §3 item 12): no x3 peak in the hundreds on a signal with v(0) ≠ 0."""
     d = FiniteTimeDifferentiator()
     dt = 1 / 4000
     peak = max(abs(d.update(1.0 + math.sin(k * dt), dt)[2]) for k in range(4000))

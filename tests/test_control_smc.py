@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from firmware_bridge.control.protocol import ReferencePoint, VehicleState
 from firmware_bridge.control.smc import PositionLoop, SlidingModeController
 from firmware_bridge.trajectories import Spiral
-from quav_sitl.params import load_gains, load_vehicle
+from quav_sitl.contracts.params import load_gains, load_vehicle
 
 GAINS = load_gains("paper")
 VEHICLE = load_vehicle("paper-plus")
@@ -75,7 +75,7 @@ def test_adaptation_frozen_while_thrust_saturates() -> None:
 @settings(max_examples=100, deadline=None)
 @given(ux=st.floats(-20, 20), uy=st.floats(-20, 20), psi=st.floats(-3.1, 3.1), ez=st.floats(-0.5, 0.5))
 def test_extraction_reproduces_virtual_control(ux: float, uy: float, psi: float, ez: float) -> None:
-    """Eqs. 44–46 (DESIGN.md §3 item 8): U1·R(φ_d, θ_d, ψ_d)·e3 = U_p, tilt within its limit."""
+    """Eqs. 44–46 (docs/design.md §3 item 8): U1·R(φ_d, θ_d, ψ_d)·e3 = U_p, tilt within its limit."""
     loop = PositionLoop(GAINS.smc, gravity_mps2=G, dt_s=0.01, thrust_max_n=math.inf)
     ref = ReferencePoint(pos_enu_m=(0.0, 0.0, ez), acc_enu_mps2=(ux / 3.5, uy / 3.5, 0.0), yaw_rad=psi)
     u1, phi, theta, _sat, _s1, up = loop.update((0, 0, 0), (0, 0, 0), ref, adapt=False)
@@ -134,12 +134,12 @@ def test_hover_command_and_yaw_wrap() -> None:
 
 
 def test_paper_gains_are_the_papers() -> None:
-    """DESIGN.md §3 item 9: the Simulation section's gains, its "λ1 = diag(30)" read as λ2."""
+    """docs/design.md §3 item 9: the Simulation section's gains, its "λ1 = diag(30)" read as λ2."""
     g = load_gains("paper").smc
     assert (g.c1, g.lambda1, g.gamma1, g.gamma2) == (4.0, (3.0, 3.0, 3.0), 0.55, 0.15)
     assert (g.c2, g.eta2, g.lambda2, g.boundary_layer) == (15.0, 0.25, (30.0, 30.0, 30.0), 0.30)
     assert g.differentiator_eps_s == 0.04 and g.attitude_gain_scaling == "absolute"
-    assert g.mass_min_kg > 0  # DESIGN.md §3 item 7: eq. 35's lower bound is a positive m_min
+    assert g.mass_min_kg > 0  # docs/design.md §3 item 7: eq. 35's lower bound is a positive m_min
     r = load_gains("realistic").smc
     assert r.attitude_gain_scaling == "inertia"
 

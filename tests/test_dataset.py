@@ -9,10 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from firmware_bridge import dataset as ds
-from quav_sitl import cli, record
-from quav_sitl.params import load_setup
-from quav_sitl.recording import CsvRecordingWriter, read_csv_recording
+from firmware_bridge.harness import dataset as ds
+from quav_sitl.contracts.params import load_setup
+from quav_sitl.contracts.recording import CsvRecordingWriter, read_csv_recording
+from quav_sitl.tools import cli, recorder
 
 DURATION_S = 4.0
 ROWS_PER_FLIGHT = 200  # 4 s at 50 Hz (t = 0 … 3.98 s)
@@ -27,7 +27,7 @@ def logged_error(capsys: pytest.CaptureFixture[str]) -> str:
 def quav(argv: list[str]) -> int:
     """`quav ...` through the real dispatcher, with `dataset` pointing at this module (wired or not)."""
     commands = tuple(
-        dataclasses.replace(c, module="firmware_bridge.dataset") if c.name == "dataset" else c
+        dataclasses.replace(c, module="firmware_bridge.harness.dataset") if c.name == "dataset" else c
         for c in cli.SUBCOMMANDS
     )
     saved = cli.SUBCOMMANDS
@@ -57,7 +57,7 @@ def two_runs(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def test_two_run_dataset_reads_back_in_the_shared_format(two_runs: Path) -> None:
     rec = read_csv_recording(two_runs)
-    assert rec.columns == record.COLUMNS
+    assert rec.columns == recorder.COLUMNS
     assert len(rec) == 2 * ROWS_PER_FLIGHT
     run_ids = rec.data["run_id"]
     assert sorted(set(run_ids.tolist())) == [1, 2]
@@ -120,7 +120,7 @@ def test_same_seed_same_file_other_seed_other_variants(two_runs: Path, tmp_path:
 def test_rows_are_the_rows_quav_record_writes(tmp_path: Path) -> None:
     variant = ds.plan(ds.DatasetConfig(scenarios=("sitl-time-varying",), out="x.csv", duration_s=1.0))[0]
     run = ds.fly_variant(variant, run_id=9, state_source="truth")
-    joiner = record.RecordingJoiner(tmp_path)
+    joiner = recorder.RecordingJoiner(tmp_path)
     truth = ds._truth_records(run, 1)
     for tel in run.telemetry:  # as they come off zenoh: telemetry and truth, interleaved
         joiner.add(tel)
@@ -128,12 +128,12 @@ def test_rows_are_the_rows_quav_record_writes(tmp_path: Path) -> None:
     joiner.close()
     live = read_csv_recording(joiner.path_for(1, 9))
     out = tmp_path / "mine.csv"
-    with CsvRecordingWriter(out, record.COLUMNS, metadata={}) as writer:
+    with CsvRecordingWriter(out, recorder.COLUMNS, metadata={}) as writer:
         for row in ds.flight_rows(run):
             writer.write_row(row)
     mine = read_csv_recording(out)
     assert mine.columns == live.columns
-    for column in record.COLUMNS:
+    for column in recorder.COLUMNS:
         np.testing.assert_array_equal(mine.data[column], live.data[column], err_msg=column)
 
 
@@ -299,7 +299,7 @@ def test_a_crash_leaves_the_flights_flown_so_far(tmp_path: Path, monkeypatch: py
         ds.main(config)
     rec = read_csv_recording(out)
     assert len(rec.metadata["flights"]) == 3  # the plan is in the metadata from the start
-    assert rec.columns == record.COLUMNS
+    assert rec.columns == recorder.COLUMNS
     assert set(rec.data["run_id"].tolist()) == {1}
     assert len(rec) == 50
 

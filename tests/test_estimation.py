@@ -31,7 +31,7 @@ from firmware_bridge.estimation import (
     imu_input_from_sample,
     make_estimator,
 )
-from quav_sitl.frames import (
+from quav_sitl.contracts.frames import (
     ZURICH,
     euler_to_quat,
     quat_conjugate,
@@ -40,7 +40,7 @@ from quav_sitl.frames import (
     quat_to_euler,
     rotation_to_quat,
 )
-from quav_sitl.params import load_noise, load_setup
+from quav_sitl.contracts.params import load_noise, load_setup
 from quav_sitl.physics import Plant, PlantState, RotorCommand, SensorModel, hover_speed, steady_voltage
 
 DT = 1.0 / 250.0
@@ -486,7 +486,7 @@ def test_accel_and_gyro_only_sensors_keep_the_heading_from_the_gyro() -> None:
 
 @pytest.mark.parametrize("euler", [(0.35, -0.2, 2.0), (-0.25, 0.3, -1.2)])
 def test_airborne_tilted_start_recovers_attitude_position_and_velocity(euler: tuple) -> None:
-    """Restarted mid-flight (DESIGN.md §5), tilted ~20° and held still against wind, realistic noise,
+    """Restarted mid-flight (docs/design.md §5), tilted ~20° and held still against wind, realistic noise,
     accelerometer calibrated: attitude within 4° from the first sample (TRIAD from accel + mag; one sample's
     magnetometer noise is ≈ 1.7° of heading) and within 1° after 0.5 s (start-up gains), position within
     1 m and velocity within 0.3 m/s from the first fix; within 1° / 0.3 m / 0.1 m/s after 10 s."""
@@ -547,7 +547,7 @@ def test_position_times_out_without_gps() -> None:
 
 
 class EstimatorLink:
-    """A `firmware_bridge.simulate.StateLink` that flies the controller on the estimator (the plant's
+    """A `firmware_bridge.harness.simulate.StateLink` that flies the controller on the estimator (the plant's
     sensors through the HIL_SENSOR/HIL_GPS field types), logging the estimator's errors against truth."""
 
     state_source = "estimate"
@@ -582,7 +582,7 @@ def test_sitl_time_varying_flown_on_the_estimator(calibrated: bool) -> None:
     """`sitl-time-varying` (rotors, eqs. 62–63 disturbances, mass 3.5 → 1.8 → 0.9 kg, realistic noise) flown
     in closed loop by the SMC on this estimator: the estimator's errors (10–60 s) and the true tracking
     error (truth vs reference, excluding the first 5 s and the 5 s after each mass step)."""
-    from firmware_bridge.simulate import run_setup
+    from firmware_bridge.harness.simulate import run_setup
 
     link = EstimatorLink(calibrated=calibrated, t0_s=10.0)
     result = run_setup(load_setup("sitl-time-varying"), controller="smc", link=link)
@@ -599,4 +599,4 @@ def test_sitl_time_varying_flown_on_the_estimator(calibrated: bool) -> None:
     assert err.pos_h_m < 0.3 and err.pos_z_m < 0.3 and err.vel_mps < 0.1
     if calibrated:
         assert err.tilt_deg < 1.0 and err.yaw_deg < 1.5
-    assert tracking < 0.2  # the issue's target (DESIGN.md / issue 5 "Show"), truth vs reference
+    assert tracking < 0.2  # the issue's target (docs/design.md / issue 5 "Show"), truth vs reference

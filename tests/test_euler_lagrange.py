@@ -1,4 +1,4 @@
-"""The paper's Euler–Lagrange attitude model against the rigid body (DESIGN.md §3 items 2–4)."""
+"""The paper's Euler–Lagrange attitude model against the rigid body (docs/design.md §3 items 2–4)."""
 
 from __future__ import annotations
 
@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from quav_sitl import euler_lagrange as el
-from quav_sitl.frames import euler_to_quat, quat_to_euler, wrap_pi
-from quav_sitl.params import load_setup
+from quav_sitl.contracts.frames import euler_to_quat, quat_to_euler, wrap_pi
+from quav_sitl.contracts.params import load_setup
 from quav_sitl.physics import Plant, PlantState, WrenchCommand
+from quav_sitl.physics import euler_lagrange as el
 
 INERTIA = (0.0038, 0.0038, 0.008)
 INERTIAS = [INERTIA, (0.011, 0.023, 0.031)]
@@ -96,7 +96,7 @@ def _el_rhs(inertia, tau_body, d_gamma):
 
 
 def test_quaternion_body_and_euler_lagrange_give_the_same_motion() -> None:
-    """DESIGN.md §3 item 4: the plant (quaternion, Newton–Euler, with d_Γ in U2 coordinates) and eq. 2."""
+    """docs/design.md §3 item 4: the plant (quaternion, Newton–Euler, with d_Γ in U2 coordinates) and eq. 2."""
     setup = load_setup("paper-constant")  # d_Γ = (0.25, 0.35, 0.15) scaled 1
     plant = Plant(setup)
     e0 = (0.2, -0.1, 0.5)

@@ -1,4 +1,4 @@
-"""Round trips and consistency of quav_sitl.frames (Hypothesis)."""
+"""Round trips and consistency of quav_sitl.contracts.frames (Hypothesis)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from quav_sitl import frames as fr
+from quav_sitl.contracts import frames as fr
 
 angle = st.floats(-math.pi + 1e-6, math.pi - 1e-6)
 pitch = st.floats(-math.pi / 2 + 1e-3, math.pi / 2 - 1e-3)

@@ -20,7 +20,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from firmware_bridge.flight import FlightSoftware
 from firmware_bridge.gcs.station import GroundStation
-from quav_sitl.params import load_setup
+from quav_sitl.contracts.params import load_setup
 
 FUZZ = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 

@@ -27,10 +27,11 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from quav_sitl import cli, params, schema
-from quav_sitl.config import ConfigError, parse_override, read_toml
-from quav_sitl.recording import CsvRecordingWriter, read_csv_recording, read_npz, write_npz_atomic
-from quav_sitl.schema import SCHEMAS, SchemaError
+from quav_sitl.contracts import params, schema
+from quav_sitl.contracts.config import ConfigError, parse_override, read_toml
+from quav_sitl.contracts.recording import CsvRecordingWriter, read_csv_recording, read_npz, write_npz_atomic
+from quav_sitl.contracts.schema import SCHEMAS, SchemaError
+from quav_sitl.tools import cli
 
 FUZZ = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 FUZZ_FILES = settings(
@@ -249,7 +250,7 @@ def test_oversized_and_deep_payloads_are_rejected_quickly() -> None:
 # ---------------------------------------------------------------------------------------------------------
 # 2. TOML parameter and scenario files
 
-DATA = Path(params.__file__).parent / "data"
+DATA = Path(params.__file__).parents[1] / "data"
 SHIPPED = [(kind, name) for kind in params.KINDS for name in params.shipped(kind)]
 LOADERS: dict[str, Callable[[str], Any]] = {
     "vehicles": params.load_vehicle,
@@ -856,7 +857,7 @@ def test_card_name_and_dt_s_are_checked(model_dir: Path) -> None:
 
 
 # ---------------------------------------------------------------------------------------------------------
-# 4. Recordings (quav_sitl/recording.py readers; predictor_service/data.py, read only here)
+# 4. Recordings (quav_sitl/contracts/recording.py readers; predictor_service/data.py, read only here)
 
 TELEMETRY_COLUMNS = schema.columns(schema.Telemetry)
 
@@ -1080,11 +1081,11 @@ def test_processes_given_bad_files_exit_with_one_clear_line(tmp_path: Path) -> N
     garbage = tmp_path / "garbage.csv"
     garbage.write_bytes(b"\xff" + os.urandom(3000))
     cases = [
-        (["-m", "quav_sitl.cli", "simulate", "--config", str(tmp_path / "cfg.toml")], 2,
+        (["-m", "quav_sitl.tools.cli", "simulate", "--config", str(tmp_path / "cfg.toml")], 2,
          "quav simulate: error: cfg.toml and command line: key 'duration_s': must be finite, got nan"),
         (["-m", "predictor_service", "--model", str(pickled)], 1,
          f"cannot load the model: {pickled / 'model.safetensors'}: not a safetensors file ("),
-        (["-m", "quav_sitl.cli", "train", "--data", str(garbage), "--out", str(tmp_path / "out")], 1,
+        (["-m", "quav_sitl.tools.cli", "train", "--data", str(garbage), "--out", str(tmp_path / "out")], 1,
          f"{garbage}: not UTF-8 text (byte 0)"),
     ]  # fmt: skip
     env = {k: v for k, v in os.environ.items() if k not in ("RUST_LOG", "ZENOH_CONFIG")}

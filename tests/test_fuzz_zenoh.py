@@ -35,8 +35,9 @@ import pytest
 import samples
 import zenoh
 
-from quav_sitl import schema, zenoh_io
-from quav_sitl.recording import read_csv_recording
+from quav_sitl.contracts import schema
+from quav_sitl.contracts.recording import read_csv_recording
+from quav_sitl.tools import zenoh_io
 
 REPO = Path(__file__).resolve().parents[1]
 # Each test starts processes; those with the predictor (which imports torch) are marked slow. Readiness
@@ -106,7 +107,7 @@ def endpoint() -> Iterator[str]:
     """A `quav router` on a free loopback port for the whole module."""
     port = _free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
-    router = Proc(["-m", "quav_sitl.router", "--listen", endpoint])
+    router = Proc(["-m", "quav_sitl.tools.router", "--listen", endpoint])
 
     def listening() -> bool:
         assert router.alive(), router.stderr()
@@ -439,7 +440,7 @@ def test_quav_alerts_prints_only_valid_records_and_counts_the_rest_by_kind(
 ) -> None:
     rng = random.Random(11)
     printer = Proc([
-        "-m", "quav_sitl.alerts_cli", "--zenoh-connect", endpoint, "--vehicle", "3", "--forecasts",
+        "-m", "quav_sitl.tools.alerts", "--zenoh-connect", endpoint, "--vehicle", "3", "--forecasts",
         "--log-level", "INFO",
     ])  # fmt: skip
     procs.append(printer)
@@ -498,7 +499,7 @@ def test_quav_record_writes_only_valid_rows_and_counts_the_rest_by_kind(
     rng = random.Random(12)
     out = tmp_path / "rec"
     recorder = Proc([
-        "-m", "quav_sitl.cli", "record", "--zenoh-connect", endpoint, "--out-dir", str(out),
+        "-m", "quav_sitl.tools.cli", "record", "--zenoh-connect", endpoint, "--out-dir", str(out),
         "--vehicle", "4", "--set", "flush_every=1", "--set", "join_window=50", "--log-level", "INFO",
     ])  # fmt: skip
     procs.append(recorder)
@@ -577,38 +578,38 @@ def test_quav_record_writes_only_valid_rows_and_counts_the_rest_by_kind(
 
 
 def test_record_and_alerts_check_the_key_schema_vehicle_and_recordability() -> None:
-    from quav_sitl import alerts_cli, record
+    from quav_sitl.tools import alerts, recorder
 
     def error(check: Callable[[str, bytes], Any], key: str, obj: Any) -> tuple[str, str]:
         with pytest.raises(schema.SchemaError) as caught:
             check(key, _enc(obj))
         return str(caught.value), caught.value.kind
 
-    assert record.decode_sample("quav/4/truth", _enc(truth(4, 1, 0))).mass_kg == 1.8
-    assert error(record.decode_sample, "quav/4/telemetry", truth(4, 1, 0)) == (
+    assert recorder.decode_sample("quav/4/truth", _enc(truth(4, 1, 0))).mass_kg == 1.8
+    assert error(recorder.decode_sample, "quav/4/telemetry", truth(4, 1, 0)) == (
         "expected schema 'quav.telemetry/1', got 'quav.truth/1'",
         "expected schema 'quav.telemetry/1'",
     )
-    assert error(record.decode_sample, "quav/5/telemetry", telemetry(4, 1, 0)) == (
+    assert error(recorder.decode_sample, "quav/5/telemetry", telemetry(4, 1, 0)) == (
         "payload vehicle 4 on key quav/5/telemetry",
         "payload vehicle differs from the key's",
     )
-    assert error(record.decode_sample, "quav/4/telemetry", telemetry(4, 1, 0, motor_cmd=[0.5] * 6)) == (
+    assert error(recorder.decode_sample, "quav/4/telemetry", telemetry(4, 1, 0, motor_cmd=[0.5] * 6)) == (
         "quav.telemetry/1: not recordable: field 'motor_cmd' has 6 values; its recording columns hold at most 4",
         "not recordable",
     )
-    line = alerts_cli.check_payload("quav/3/alerts", _enc({**alert(3, 0), "added_later": 1}))
+    line = alerts.check_payload("quav/3/alerts", _enc({**alert(3, 0), "added_later": 1}))
     assert json.loads(line)["added_later"] == 1  # printed as sent
-    assert error(alerts_cli.check_payload, "quav/3/forecast", alert(3, 0)) == (
+    assert error(alerts.check_payload, "quav/3/forecast", alert(3, 0)) == (
         "expected schema 'quav.forecast/1', got 'quav.alert/1'",
         "expected schema 'quav.forecast/1'",
     )
-    assert error(alerts_cli.check_payload, "quav/3/alerts", {**alert(3, 0), "peak_pred_m": math.inf})[1] == (
+    assert error(alerts.check_payload, "quav/3/alerts", {**alert(3, 0), "peak_pred_m": math.inf})[1] == (
         "quav.alert/1: field 'peak_pred_m'"
     )
     assert (
-        error(alerts_cli.check_payload, "quav/x/alerts", alert(3, 0))[1]
+        error(alerts.check_payload, "quav/x/alerts", alert(3, 0))[1]
         == "payload vehicle differs from the key's"
     )
     with pytest.raises(ValueError, match="nested too deeply"):
-        alerts_cli.format_line(b"[" * 100_000)
+        alerts.format_line(b"[" * 100_000)

@@ -24,7 +24,7 @@ from mavlink_gcs import Gcs
 from pymavlink.dialects.v20 import common as mavlink
 
 from firmware_bridge.gcs import px4
-from quav_sitl import frames, schema
+from quav_sitl.contracts import frames, schema
 
 pytestmark = [pytest.mark.timeout(180), pytest.mark.slow]
 HOME = frames.ZURICH
@@ -389,12 +389,12 @@ def test_tlog_reads_back_with_pymavlink(tmp_path: Path) -> None:
 
 
 def test_a_predictor_alert_on_zenoh_reaches_the_ground_station_as_statustext(tmp_path: Path) -> None:
-    from quav_sitl import zenoh_io
+    from quav_sitl.tools import zenoh_io
 
     zport = _free_port()
     endpoint = f"tcp/127.0.0.1:{zport}"
     router = subprocess.Popen(
-        [sys.executable, "-m", "quav_sitl.cli", "router", "--zenoh-listen", endpoint],
+        [sys.executable, "-m", "quav_sitl.tools.cli", "router", "--zenoh-listen", endpoint],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )  # fmt: skip
     s = None

@@ -29,7 +29,7 @@ from firmware_bridge.gcs.params import (
     encode_int_bytewise,
 )
 from firmware_bridge.settings import FlightSettings
-from quav_sitl.params import (
+from quav_sitl.contracts.params import (
     ControllerGains,
     PidGains,
     Se3Gains,

@@ -12,7 +12,8 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from firmware_bridge import commander
 from firmware_bridge.gcs import px4
-from firmware_bridge.gcs.link import Tlog, Url, UrlError, read_signing_key
+from firmware_bridge.gcs.link import Tlog, read_signing_key
+from quav_sitl.contracts.urls import Url, UrlError
 
 
 @pytest.mark.parametrize(

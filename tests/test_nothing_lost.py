@@ -1,4 +1,4 @@
-"""Nothing lost (issue 10, deliverable 3; DESIGN.md §7), with real processes.
+"""Nothing lost (issue 10, deliverable 3; docs/design.md §7), with real processes.
 
 After SIGTERM every recording, dataset and tlog is complete: every row (or packet) the process had
 produced is in the file and its last line (record) is whole, and the process exits 0 within 2 s. After
@@ -28,13 +28,14 @@ import pytest
 import samples
 import zenoh
 
-from quav_sitl import schema, zenoh_io
-from quav_sitl.recording import read_csv_recording, read_npz, write_npz_atomic
+from quav_sitl.contracts import schema
+from quav_sitl.contracts.recording import read_csv_recording, read_npz, write_npz_atomic
+from quav_sitl.tools import zenoh_io
 
 ROOT = Path(__file__).resolve().parents[1]
-EXIT_S = 2.0  # DESIGN.md §9: exit 0 on SIGINT/SIGTERM within 2 s
+EXIT_S = 2.0  # docs/design.md §9: exit 0 on SIGINT/SIGTERM within 2 s
 WAIT_S = 60.0  # readiness timeouts: generous, the machine is shared (a timeout fails the test)
-QUAV = [sys.executable, "-m", "quav_sitl.cli"]
+QUAV = [sys.executable, "-m", "quav_sitl.tools.cli"]
 TELEMETRY_STEP_US = samples.TELEMETRY_STEP_US  # 50 Hz
 
 
@@ -545,7 +546,7 @@ def test_quav_simulate_killed_without_a_previous_file_leaves_nothing(procs: _Pro
 SLOW_WRITER = """
 import sys, time
 import numpy as np
-from quav_sitl import recording
+from quav_sitl.contracts import recording
 
 write_array = np.lib.format.write_array
 
@@ -571,7 +572,7 @@ recording.write_npz_atomic(sys.argv[1], {"t_s": np.arange(1e5), "x": np.ones((10
 SLOW_SIMULATE = (
     SLOW_WRITER
     + """
-from firmware_bridge import simulate
+from firmware_bridge.harness import simulate
 sys.exit(simulate.main(simulate.SimulateConfig(scenario="hover", duration_s=2.0, out=sys.argv[1])))
 """
 )

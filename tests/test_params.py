@@ -8,10 +8,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from quav_sitl import params
-from quav_sitl.config import ConfigError, overrides_to_mapping, parse_override, read_toml, to_mapping
+from quav_sitl.contracts import params
+from quav_sitl.contracts.config import (
+    ConfigError,
+    overrides_to_mapping,
+    parse_override,
+    read_toml,
+    to_mapping,
+)
 
-DATA = Path(params.__file__).parent / "data"
+DATA = Path(params.__file__).parents[1] / "data"
 
 
 @pytest.mark.parametrize("name", params.shipped("scenarios"))
@@ -321,12 +327,18 @@ def test_set_can_change_a_tagged_tables_kind() -> None:
     overrides = overrides_to_mapping(["disturbance.force_n.kind=none"])
     setup = params.load_setup("sitl-time-varying", overrides=overrides)
     assert setup.scenario.disturbance.force_n == params.NoDisturbance()
-    overrides = overrides_to_mapping(["disturbance.force_n.kind=constant", "disturbance.force_n.value=[1, 2, 3]"])
+    overrides = overrides_to_mapping(
+        ["disturbance.force_n.kind=constant", "disturbance.force_n.value=[1, 2, 3]"]
+    )
     setup = params.load_setup("sitl-time-varying", overrides=overrides)
     assert setup.scenario.disturbance.force_n.value == (1.0, 2.0, 3.0)
 
 
 def test_physics_rate_must_give_whole_microsecond_steps(tmp_path: Path) -> None:
-    text = _scenario_text(**{"physics_hz = 1000": "physics_hz = 3000", "control_hz = 250": "control_hz = 300"})
+    text = _scenario_text(
+        **{"physics_hz = 1000": "physics_hz = 3000", "control_hz = 250": "control_hz = 300"}
+    )
     msg = _error(tmp_path, "scenarios", text)
-    assert msg == "bad.toml: key 'rates.physics_hz': 3000 Hz does not divide 1000000 (sim time counts whole µs)"
+    assert (
+        msg == "bad.toml: key 'rates.physics_hz': 3000 Hz does not divide 1000000 (sim time counts whole µs)"
+    )

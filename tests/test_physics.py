@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from quav_sitl import physics
-from quav_sitl.frames import euler_to_quat, flu_to_frd, quat_rotate_inverse, quat_to_rotation
-from quav_sitl.params import Setup, load_setup, shipped
+from quav_sitl.contracts.frames import euler_to_quat, flu_to_frd, quat_rotate_inverse, quat_to_rotation
+from quav_sitl.contracts.params import Setup, load_setup, shipped
 from quav_sitl.physics import (
     BatchedPlant,
     Plant,
@@ -132,7 +132,7 @@ def test_motor_step_response_time_constant() -> None:
     u1 = steady_voltage(setup.vehicle, w_target)
     plant.reset(state=airborne(1e4, rotors=(w0,) * 4))
     tau = motor.time_constant_s(w0)
-    assert 0.015 <= tau <= 0.040  # DESIGN.md §3 item 5
+    assert 0.015 <= tau <= 0.040  # docs/design.md §3 item 5
     cmd = RotorCommand(voltage_v=(u1,) * 4)
     t63, prev = None, 0.0
     target = 1.0 - math.exp(-1.0)

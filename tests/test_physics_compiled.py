@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from quav_sitl.params import load_setup, shipped
+from quav_sitl.contracts.params import load_setup, shipped
 from quav_sitl.physics import (
     Plant,
     RotorCommand,
@@ -122,7 +122,7 @@ def test_without_numba_the_reference_flies() -> None:
     code = (
         "import sys\n"
         "sys.modules['numba'] = None  # as if it were not installed\n"
-        "from quav_sitl.params import load_setup\n"
+        "from quav_sitl.contracts.params import load_setup\n"
         "from quav_sitl.physics import Plant\n"
         "p = Plant(load_setup('hover'))\n"
         "p.advance_tick(p.last_command)\n"
@@ -155,7 +155,7 @@ def test_no_writable_cache_directory_falls_back_to_the_reference(tmp_path: Path)
         "NUMBA_CACHE_LOCATOR_CLASSES": "UserProvidedCacheLocator",
         "NUMBA_CACHE_DIR": str(blocker / "cache"),
     }
-    code = "from quav_sitl.params import load_setup\nfrom quav_sitl.physics import Plant\nprint(Plant(load_setup('hover')).backend)\n"
+    code = "from quav_sitl.contracts.params import load_setup\nfrom quav_sitl.physics import Plant\nprint(Plant(load_setup('hover')).backend)\n"
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=60)
     assert done.returncode == 0, done.stderr
     assert done.stdout.split() == ["reference"]
@@ -242,7 +242,7 @@ def test_gust_streams_and_given_generators_equal_reference() -> None:
 def test_closed_loop_flight_equals_reference(
     name: str, seconds: float, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from firmware_bridge.simulate import run_setup
+    from firmware_bridge.harness.simulate import run_setup
 
     setup = load_setup(name)
     results = []

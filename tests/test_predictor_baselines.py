@@ -37,9 +37,15 @@ FACTORIES: dict[str, Callable[[], Forecaster]] = {
     "linear-ar": lambda: LinearAR(orders=(5, 10, 30)),
     "lstm": lambda: Lstm(TINY, seed=1),
     "pso-lstm": lambda: SearchedLstm(
-        method="pso", rng=np.random.default_rng(0), options=PsoOptions(particles=2, iterations=1), base=TINY, space=SPACE
+        method="pso",
+        rng=np.random.default_rng(0),
+        options=PsoOptions(particles=2, iterations=1),
+        base=TINY,
+        space=SPACE,
     ),
-    "random-lstm": lambda: SearchedLstm(method="random", rng=np.random.default_rng(0), candidates=2, base=TINY, space=SPACE),
+    "random-lstm": lambda: SearchedLstm(
+        method="random", rng=np.random.default_rng(0), candidates=2, base=TINY, space=SPACE
+    ),
 }
 
 

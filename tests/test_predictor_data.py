@@ -13,15 +13,17 @@ from predictor_service.baselines import SearchedLstm
 from predictor_service.model import HyperParams
 from predictor_service.pso import Dimension, PsoOptions
 from predictor_service.synthetic import write_synthetic_dataset
-from quav_sitl import schema
-from quav_sitl.recording import CsvRecordingWriter
+from quav_sitl.contracts import schema
+from quav_sitl.contracts.recording import CsvRecordingWriter
 
 torch.set_num_threads(1)
 
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return write_synthetic_dataset(tmp_path_factory.mktemp("d") / "syn.csv", flights=3, duration_s=12.0, seed=3)
+    return write_synthetic_dataset(
+        tmp_path_factory.mktemp("d") / "syn.csv", flights=3, duration_s=12.0, seed=3
+    )
 
 
 def test_load_flights_one_per_run_sorted_at_50_hz(dataset: Path) -> None:
@@ -50,12 +52,23 @@ def test_gaps_cut_segments_and_rows_without_target_are_dropped(tmp_path: Path) -
 
 
 def test_a_file_with_another_rate_is_refused(tmp_path: Path) -> None:
-    a = _write(tmp_path / "a.csv", [{"vehicle": 1, "run_id": 1, "t_us": k * 20000, "err_norm_m": 0.0} for k in range(9)])
-    b = _write(tmp_path / "b.csv", [{"vehicle": 1, "run_id": 2, "t_us": k * 10000, "err_norm_m": 0.0} for k in range(9)])
-    c = _write(tmp_path / "c.csv", [{"vehicle": 1, "run_id": 3, "t_us": k * 20000, "err_norm_m": 0.0} for k in range(9)])
+    a = _write(
+        tmp_path / "a.csv",
+        [{"vehicle": 1, "run_id": 1, "t_us": k * 20000, "err_norm_m": 0.0} for k in range(9)],
+    )
+    b = _write(
+        tmp_path / "b.csv",
+        [{"vehicle": 1, "run_id": 2, "t_us": k * 10000, "err_norm_m": 0.0} for k in range(9)],
+    )
+    c = _write(
+        tmp_path / "c.csv",
+        [{"vehicle": 1, "run_id": 3, "t_us": k * 20000, "err_norm_m": 0.0} for k in range(9)],
+    )
     with pytest.raises(ValueError) as info:
         data.load_flights([a, b, c])
-    assert str(info.value) == f"{b}: flight (vehicle 1, run 2) is sampled every 0.01 s, the others every 0.02 s"
+    assert (
+        str(info.value) == f"{b}: flight (vehicle 1, run 2) is sampled every 0.01 s, the others every 0.02 s"
+    )
 
 
 def test_missing_path_message(tmp_path: Path) -> None:

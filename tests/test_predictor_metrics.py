@@ -63,10 +63,16 @@ def test_scores_pool_a_multi_step_forecast() -> None:
 @pytest.mark.parametrize(
     ("call", "message"),
     [
-        (lambda: metrics.mae(np.zeros(2), np.zeros(3)), "y_true and y_pred must have the same shape, got (2,) and (3,)"),
+        (
+            lambda: metrics.mae(np.zeros(2), np.zeros(3)),
+            "y_true and y_pred must have the same shape, got (2,) and (3,)",
+        ),
         (lambda: metrics.rmse(np.zeros(0), np.zeros(0)), "cannot score an empty forecast"),
         (lambda: metrics.mape(Y, P, floor=-1), "the MAPE floor must be >= 0, got -1"),
-        (lambda: metrics.persistence_scale([np.zeros(3)], 3), "no training series is longer than the horizon (3 samples)"),
+        (
+            lambda: metrics.persistence_scale([np.zeros(3)], 3),
+            "no training series is longer than the horizon (3 samples)",
+        ),
     ],
 )
 def test_metric_errors(call, message: str) -> None:

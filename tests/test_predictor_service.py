@@ -1,7 +1,7 @@
 """The predictor service: its pure logic (windows, hysteresis, batching) and, end to end, real processes.
 
 The end-to-end test starts a router, `python -m predictor_service.service` and
-`python -m quav_sitl.alerts_cli` on a free loopback port, publishes a ramp of synthetic telemetry from
+`python -m quav_sitl.tools.alerts` on a free loopback port, publishes a ramp of synthetic telemetry from
 the test and reads the alerts `quav alerts` prints. Waits are conditions with deadlines, never sleeps.
 """
 
@@ -23,8 +23,9 @@ import samples
 
 from predictor_service import alerting, service
 from predictor_service.alerting import AlertLevel, AlertState, PushResult, Thresholds, VehicleTracker
-from quav_sitl import cli, schema
-from quav_sitl.config import ConfigError, from_mapping
+from quav_sitl.contracts import schema
+from quav_sitl.contracts.config import ConfigError, from_mapping
+from quav_sitl.tools import cli
 
 REPO = Path(__file__).resolve().parents[1]
 FEATURES = ("err_norm_m", "err_enu_m_0", "err_enu_m_1", "err_enu_m_2")
@@ -288,7 +289,7 @@ def test_malformed_samples_are_counted_once_logged_per_kind_and_skipped(
         def undeclare(self) -> None:
             pass
 
-    from quav_sitl import zenoh_io
+    from quav_sitl.tools import zenoh_io
 
     monkeypatch.setattr(zenoh_io, "declare_subscriber_channels", lambda session, keys: _Sub())
     monkeypatch.setattr(zenoh_io, "declare_publisher", lambda session, key, express=False: _Pub(key))
@@ -347,13 +348,13 @@ def _lines(proc: subprocess.Popen[str]) -> queue.Queue[str]:
 
 @pytest.mark.slow
 def test_predictor_raises_warning_then_critical_on_a_ramp_end_to_end() -> None:
-    from quav_sitl import zenoh_io
+    from quav_sitl.tools import zenoh_io
 
     port = _free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     procs: list[subprocess.Popen[str]] = []
     try:
-        procs.append(_spawn(["-m", "quav_sitl.cli", "router", "--zenoh-listen", endpoint]))
+        procs.append(_spawn(["-m", "quav_sitl.tools.cli", "router", "--zenoh-listen", endpoint]))
         _wait_port(port, time.monotonic() + 20)
         predictor = _spawn([
             "-m", "predictor_service.service", "--zenoh-connect", endpoint,
@@ -361,7 +362,7 @@ def test_predictor_raises_warning_then_critical_on_a_ramp_end_to_end() -> None:
         ])  # fmt: skip
         procs.append(predictor)
         alerts = _spawn(
-            ["-m", "quav_sitl.alerts_cli", "--zenoh-connect", endpoint, "--vehicle", "1", "--forecasts"]
+            ["-m", "quav_sitl.tools.alerts", "--zenoh-connect", endpoint, "--vehicle", "1", "--forecasts"]
         )
         procs.append(alerts)
         lines = _lines(alerts)
@@ -416,7 +417,7 @@ def test_predictor_raises_warning_then_critical_on_a_ramp_end_to_end() -> None:
 
 
 def test_predictor_command_line_builds_its_config() -> None:
-    from quav_sitl.options import build_config
+    from quav_sitl.tools.options import build_config
 
     args = cli.subcommand_parser("predictor").parse_args(
         [
@@ -438,21 +439,21 @@ def test_predictor_command_line_builds_its_config() -> None:
 
 
 def test_alerts_command_line_and_line_format() -> None:
-    from quav_sitl import alerts_cli
-    from quav_sitl.options import build_config
+    from quav_sitl.tools import alerts
+    from quav_sitl.tools.options import build_config
 
     config = build_config(
-        alerts_cli.AlertsConfig, cli.subcommand_parser("alerts").parse_args(["--vehicle", "3", "--forecasts"])
+        alerts.AlertsConfig, cli.subcommand_parser("alerts").parse_args(["--vehicle", "3", "--forecasts"])
     )
     assert config.keys() == ["quav/3/alerts", "quav/3/forecast"]
-    assert alerts_cli.AlertsConfig().keys() == ["quav/*/alerts"]
-    assert alerts_cli.format_line(b'{ "schema": "quav.alert/1",\n "level": "warning" }') == (
+    assert alerts.AlertsConfig().keys() == ["quav/*/alerts"]
+    assert alerts.format_line(b'{ "schema": "quav.alert/1",\n "level": "warning" }') == (
         '{"schema":"quav.alert/1","level":"warning"}'
     )
     with pytest.raises(ValueError, match="payload is not a JSON object but list"):
-        alerts_cli.format_line(b"[1]")
+        alerts.format_line(b"[1]")
     with pytest.raises(ValueError):
-        alerts_cli.format_line(b"{not json")
+        alerts.format_line(b"{not json")
 
 
 def test_forecasts_are_never_negative_the_target_is_a_norm() -> None:

@@ -13,8 +13,8 @@ import pytest
 from predictor_service import train
 from predictor_service.artifacts import load_artifact
 from predictor_service.synthetic import write_synthetic_dataset
-from quav_sitl.config import ConfigError
-from quav_sitl.options import add_common_arguments, build_config
+from quav_sitl.contracts.config import ConfigError
+from quav_sitl.tools.options import add_common_arguments, build_config
 
 
 def _parser() -> argparse.ArgumentParser:

@@ -15,7 +15,7 @@ pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PO
 _SCRIPT = textwrap.dedent(
     """
     import ctypes, signal, sys
-    from quav_sitl.process import stop_on_signals
+    from quav_sitl.tools.process import stop_on_signals
 
     with stop_on_signals(exit_deadline_s={deadline}) as stop:
         if {preset}:

@@ -44,14 +44,20 @@ def test_rastrigin_2d_global_minimum(seed: int) -> None:
 
 
 def test_bounds_hold_when_the_minimum_lies_outside() -> None:
-    space = [Dimension("x", 1.0, 2.0), Dimension("n", 3, 9, kind="int"), Dimension("lr", 1e-4, 1e-1, kind="log")]
+    space = [
+        Dimension("x", 1.0, 2.0),
+        Dimension("n", 3, 9, kind="int"),
+        Dimension("lr", 1e-4, 1e-1, kind="log"),
+    ]
     seen = []
 
     def f(point: dict) -> float:
         seen.append(point)
         return point["x"] + (point["n"] - 100) ** 2 + point["lr"]
 
-    result = minimise(f, space, rng=np.random.default_rng(1), options=PsoOptions(particles=6, iterations=15, memoise=False))
+    result = minimise(
+        f, space, rng=np.random.default_rng(1), options=PsoOptions(particles=6, iterations=15, memoise=False)
+    )
     assert len(seen) == 90
     for point in seen:
         assert 1.0 <= point["x"] <= 2.0
@@ -140,8 +146,14 @@ def test_random_search_makes_exactly_the_candidates_asked_for() -> None:
     ("kwargs", "message"),
     [
         ({"name": "x", "low": 1, "high": 1}, "dimension 'x': need finite low < high, got [1, 1]"),
-        ({"name": "x", "low": 0, "high": 1, "kind": "log"}, "dimension 'x': a log dimension needs low > 0, got 0"),
-        ({"name": "x", "low": 0.5, "high": 2, "kind": "int"}, "dimension 'x': an int dimension needs integer bounds"),
+        (
+            {"name": "x", "low": 0, "high": 1, "kind": "log"},
+            "dimension 'x': a log dimension needs low > 0, got 0",
+        ),
+        (
+            {"name": "x", "low": 0.5, "high": 2, "kind": "int"},
+            "dimension 'x': an int dimension needs integer bounds",
+        ),
     ],
 )
 def test_dimension_validation_messages(kwargs: dict, message: str) -> None:
@@ -154,7 +166,8 @@ def test_dimension_validation_messages(kwargs: dict, message: str) -> None:
 @given(
     bounds=st.lists(
         st.tuples(st.integers(-50, 50), st.integers(1, 60), st.sampled_from(["float", "int", "log"])),
-        min_size=1, max_size=4,
+        min_size=1,
+        max_size=4,
     ),
     seed=st.integers(0, 2**16),
 )

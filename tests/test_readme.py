@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from quav_sitl import cli
+from quav_sitl.tools import cli
 
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text()
@@ -81,7 +81,7 @@ def test_the_quick_start_runs_as_written_for_a_bounded_time(tmp_path: Path) -> N
         router = s.getsockname()[1]
     extra = ["--duration", "3", "--instance", "60", "--zenoh-listen", f"tcp/127.0.0.1:{router}"]
     proc = subprocess.run(
-        [sys.executable, "-m", "quav_sitl.cli", *shlex.split(quick)[1:], *extra],
+        [sys.executable, "-m", "quav_sitl.tools.cli", *shlex.split(quick)[1:], *extra],
         capture_output=True, text=True, timeout=120, cwd=tmp_path,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-3000:]

@@ -16,22 +16,23 @@ from typing import Any, ClassVar
 import pytest
 import samples
 
-from quav_sitl import record, schema
-from quav_sitl.recording import CsvRecordingWriter, read_csv_recording
+from quav_sitl.contracts import schema
+from quav_sitl.contracts.recording import CsvRecordingWriter, read_csv_recording
+from quav_sitl.tools import recorder
 
 _telemetry, _truth = samples.telemetry, samples.truth
 
 
 def test_columns_are_telemetry_then_prefixed_truth_without_repeated_keys() -> None:
-    assert record.COLUMNS[: len(record.TELEMETRY_COLUMNS)] == schema.columns(schema.Telemetry)
-    truth_part = record.COLUMNS[len(record.TELEMETRY_COLUMNS) :]
+    assert recorder.COLUMNS[: len(recorder.TELEMETRY_COLUMNS)] == schema.columns(schema.Telemetry)
+    truth_part = recorder.COLUMNS[len(recorder.TELEMETRY_COLUMNS) :]
     assert truth_part[0] == "true_pos_enu_m_0"
     assert all(c.startswith("true_") for c in truth_part)
     assert not {"true_vehicle", "true_run_id", "true_t_s", "true_t_us"} & set(truth_part)
 
 
 def test_joiner_pairs_by_time_in_any_arrival_order(tmp_path: Path) -> None:
-    joiner = record.RecordingJoiner(tmp_path, join_window=5)
+    joiner = recorder.RecordingJoiner(tmp_path, join_window=5)
     for k in range(10):  # truth runs two samples ahead of telemetry
         joiner.add(_truth(1, 7, k))
         if k >= 2:
@@ -47,7 +48,7 @@ def test_joiner_pairs_by_time_in_any_arrival_order(tmp_path: Path) -> None:
 
 
 def test_a_side_that_never_comes_leaves_empty_cells_after_the_window(tmp_path: Path) -> None:
-    joiner = record.RecordingJoiner(tmp_path, join_window=3, flush_every=1)
+    joiner = recorder.RecordingJoiner(tmp_path, join_window=3, flush_every=1)
     for k in range(6):
         joiner.add(_telemetry(2, 1, k))
     # rows older than the window were written without waiting for truth
@@ -59,7 +60,7 @@ def test_a_side_that_never_comes_leaves_empty_cells_after_the_window(tmp_path: P
 
 
 def test_each_vehicle_and_run_gets_its_own_file(tmp_path: Path) -> None:
-    joiner = record.RecordingJoiner(tmp_path)
+    joiner = recorder.RecordingJoiner(tmp_path)
     for vehicle, run_id in ((1, 5), (2, 5), (1, 6)):
         joiner.add(_telemetry(vehicle, run_id, 0))
     joiner.close()
@@ -74,7 +75,7 @@ def _t_us(path: Path) -> list[int]:
 
 
 def test_a_partner_after_its_row_was_written_goes_to_the_late_file_in_order(tmp_path: Path) -> None:
-    joiner = record.RecordingJoiner(tmp_path, join_window=2)
+    joiner = recorder.RecordingJoiner(tmp_path, join_window=2)
     kinds = [joiner.add(_telemetry(1, 7, k)) for k in range(5)]  # rows 0..2 are written alone
     kinds += [joiner.add(_truth(1, 7, k)) for k in (0, 3, 4)]  # truth 0 after its row was written
     counts = joiner.close()
@@ -89,7 +90,7 @@ def test_a_partner_after_its_row_was_written_goes_to_the_late_file_in_order(tmp_
 
 
 def test_duplicates_and_earlier_t_us_are_counted_by_kind_and_kept_out_of_order(tmp_path: Path) -> None:
-    joiner = record.RecordingJoiner(tmp_path, join_window=3)
+    joiner = recorder.RecordingJoiner(tmp_path, join_window=3)
     kinds = [joiner.add(_telemetry(2, 1, 0))]
     kinds.append(joiner.add(dataclasses.replace(_telemetry(2, 1, 0), seq=99)))  # while the first waits
     for k in range(1, 6):
@@ -112,7 +113,7 @@ def test_duplicates_and_earlier_t_us_are_counted_by_kind_and_kept_out_of_order(t
 
 
 def test_each_kind_of_late_sample_is_logged_once(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
-    joiner = record.RecordingJoiner(tmp_path, join_window=1)
+    joiner = recorder.RecordingJoiner(tmp_path, join_window=1)
     for k in range(4):
         joiner.add(_telemetry(3, 2, k))
     with caplog.at_level(logging.WARNING, logger="quav.record"):
@@ -135,7 +136,7 @@ def test_a_restarted_recorder_continues_the_run_in_a_numbered_file_and_touches_t
 ) -> None:
     """`quav record` restarted during a flight meets its run's file from before (it raised
     FileExistsError and the recorder died)."""
-    first = record.RecordingJoiner(tmp_path, join_window=1)
+    first = recorder.RecordingJoiner(tmp_path, join_window=1)
     for k in range(3):
         first.add(_telemetry(1, 5, k))
     first.add(_truth(1, 4, 0))  # a late file of another run
@@ -143,7 +144,7 @@ def test_a_restarted_recorder_continues_the_run_in_a_numbered_file_and_touches_t
     first.close()
     before = {p.name: p.read_bytes() for p in tmp_path.iterdir() if p.name != "v1-run4.csv"}
     for session, ks in ((2, range(3, 6)), (3, range(6, 8))):
-        joiner = record.RecordingJoiner(tmp_path)
+        joiner = recorder.RecordingJoiner(tmp_path)
         with caplog.at_level(logging.WARNING, logger="quav.record"):
             for k in ks:
                 joiner.add(_telemetry(1, 5, k))
@@ -151,7 +152,7 @@ def test_a_restarted_recorder_continues_the_run_in_a_numbered_file_and_touches_t
         assert joiner.close() == {(1, 5): len(ks)}
         assert joiner.path_for(1, 5) == tmp_path / f"v1-run5.{session}.csv"
         assert _t_us(joiner.path_for(1, 5)) == [k * 20_000 for k in ks]
-    joiner = record.RecordingJoiner(tmp_path)
+    joiner = recorder.RecordingJoiner(tmp_path)
     (tmp_path / "v1-run4.csv").rename(tmp_path / "moved.csv")  # run 4 now has only its late file
     joiner.add(_telemetry(1, 4, 1))  # whose name the plain pair shares: taken too
     joiner.close()
@@ -183,14 +184,14 @@ class _TrackedWriter(CsvRecordingWriter):
 def tracked(monkeypatch: pytest.MonkeyPatch) -> type[_TrackedWriter]:
     monkeypatch.setattr(_TrackedWriter, "open_now", set())
     monkeypatch.setattr(_TrackedWriter, "most", 0)
-    monkeypatch.setattr(record, "CsvRecordingWriter", _TrackedWriter)
+    monkeypatch.setattr(recorder, "CsvRecordingWriter", _TrackedWriter)
     return _TrackedWriter
 
 
 def test_many_runs_stay_within_the_open_file_cap_and_lose_no_row(
     tmp_path: Path, tracked: type[_TrackedWriter]
 ) -> None:
-    joiner = record.RecordingJoiner(tmp_path, max_open_files=3, flush_every=2)
+    joiner = recorder.RecordingJoiner(tmp_path, max_open_files=3, flush_every=2)
     runs = range(10)
     for part in range(3):  # every run comes back after the cap closed its file
         for run_id in runs:
@@ -212,7 +213,7 @@ def test_many_runs_stay_within_the_open_file_cap_and_lose_no_row(
 def test_a_run_closed_for_the_cap_writes_its_waiting_rows_and_keeps_order_after(
     tmp_path: Path, tracked: type[_TrackedWriter]
 ) -> None:
-    joiner = record.RecordingJoiner(tmp_path, max_open_files=2)
+    joiner = recorder.RecordingJoiner(tmp_path, max_open_files=2)
     for k in range(3):
         joiner.add(_telemetry(1, 1, k))  # waiting for truth
     joiner.add(_telemetry(1, 2, 0))
@@ -229,7 +230,7 @@ def test_a_run_closed_for_the_cap_writes_its_waiting_rows_and_keeps_order_after(
 def test_a_flood_of_run_ids_is_forgotten_oldest_first_and_a_returning_run_loses_nothing(
     tmp_path: Path,
 ) -> None:
-    joiner = record.RecordingJoiner(tmp_path, max_open_files=2, max_runs=4)
+    joiner = recorder.RecordingJoiner(tmp_path, max_open_files=2, max_runs=4)
     for run_id in range(50):
         joiner.add(_telemetry(1, run_id, 0))
         joiner.add(_truth(1, run_id, 0))
@@ -247,7 +248,7 @@ def test_a_flood_of_run_ids_is_forgotten_oldest_first_and_a_returning_run_loses_
 def test_the_open_file_cap_holds_a_run_and_its_late_file(tmp_path: Path) -> None:
     message = r"^max_open_files must be >= 2 \(a run's file and its late file\), got 1$"
     with pytest.raises(ValueError, match=message):
-        record.RecordingJoiner(tmp_path, max_open_files=1)
+        recorder.RecordingJoiner(tmp_path, max_open_files=1)
 
 
 _free_port = samples.free_port
@@ -264,7 +265,8 @@ def _wait_port(port: int, deadline: float) -> None:
 
 PUBLISHER = """
 import sys, time
-from quav_sitl import zenoh_io, schema
+from quav_sitl.tools import zenoh_io
+from quav_sitl.contracts import schema
 sys.path.insert(0, {tests!r})
 from test_record import _telemetry, _truth
 opts = zenoh_io.ZenohOptions(connect=({endpoint!r},))
@@ -289,14 +291,14 @@ def test_quav_record_writes_live_zenoh_samples(tmp_path: Path) -> None:
     procs = []
     try:
         router = subprocess.Popen(
-            [sys.executable, "-m", "quav_sitl.cli", "router", "--zenoh-listen", endpoint],
+            [sys.executable, "-m", "quav_sitl.tools.cli", "router", "--zenoh-listen", endpoint],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE,
         )  # fmt: skip
         procs.append(router)
         _wait_port(port, time.monotonic() + 20)
         out = tmp_path / "rec"
         recorder = subprocess.Popen(
-            [sys.executable, "-m", "quav_sitl.cli", "record", "--zenoh-connect", endpoint, "--out-dir", str(out)],
+            [sys.executable, "-m", "quav_sitl.tools.cli", "record", "--zenoh-connect", endpoint, "--out-dir", str(out)],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
         procs.append(recorder)

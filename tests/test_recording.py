@@ -17,9 +17,9 @@ import pytest
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
-from quav_sitl import schema
-from quav_sitl.recording import CsvRecordingWriter, read_csv_recording, read_npz, write_npz_atomic
-from quav_sitl.schema import Telemetry
+from quav_sitl.contracts import schema
+from quav_sitl.contracts.recording import CsvRecordingWriter, read_csv_recording, read_npz, write_npz_atomic
+from quav_sitl.contracts.schema import Telemetry
 
 EXTRA = ("note", "gain")  # columns no schema knows: strings and numbers
 COLUMNS = (*schema.columns(Telemetry), *EXTRA)
@@ -28,19 +28,44 @@ METADATA = {"run_id": 7, "scenario": "hover, then gusts", "gains": {"k1": 0.1, "
 
 def _telemetry(seq: int, **changes: Any) -> Telemetry:
     fields: dict[str, Any] = dict(
-        vehicle=1, run_id=7, seq=seq, t_s=seq * 20_000 / 1e6, t_us=seq * 20_000, pos_enu_m=(0.1, 0.2, 1.0),
-        vel_enu_mps=(0.0, -0.0, 1e-300), ref_enu_m=(0.0, 0.0, 1.0), err_enu_m=(0.1, 0.2, 0.0),
-        err_norm_m=0.223606797749979, euler_rad=(5e-324, 1e308, -2.5), euler_cmd_rad=(0.0, 0.0, 0.5),
-        u1_n=14.715, u2_nm=(1.0 / 3.0, 0.0, 0.0), mass_hat_kg=1.5, d_hat_f_n=(0.0, 0.0, 0.1), sigma1=None,
-        sigma2=None, motor_cmd=(0.5, 0.5, 0.5, 0.5), armed=True, mode="offboard", state_source="estimate",
+        vehicle=1,
+        run_id=7,
+        seq=seq,
+        t_s=seq * 20_000 / 1e6,
+        t_us=seq * 20_000,
+        pos_enu_m=(0.1, 0.2, 1.0),
+        vel_enu_mps=(0.0, -0.0, 1e-300),
+        ref_enu_m=(0.0, 0.0, 1.0),
+        err_enu_m=(0.1, 0.2, 0.0),
+        err_norm_m=0.223606797749979,
+        euler_rad=(5e-324, 1e308, -2.5),
+        euler_cmd_rad=(0.0, 0.0, 0.5),
+        u1_n=14.715,
+        u2_nm=(1.0 / 3.0, 0.0, 0.0),
+        mass_hat_kg=1.5,
+        d_hat_f_n=(0.0, 0.0, 0.1),
+        sigma1=None,
+        sigma2=None,
+        motor_cmd=(0.5, 0.5, 0.5, 0.5),
+        armed=True,
+        mode="offboard",
+        state_source="estimate",
     )
     return Telemetry(**(fields | changes))
 
 
 ROWS: list[tuple[Any, ...]] = [
     (*schema.flatten(_telemetry(0)), "plain", 0.1),
-    (*schema.flatten(_telemetry(1, mass_hat_kg=None, d_hat_f_n=None, motor_cmd=(0.25,))), 'comma, "quote"', None),
-    (*schema.flatten(_telemetry(2, armed=False, mode="hold", state_source="truth")), "two\nlines\r\n", 1e-300),
+    (
+        *schema.flatten(_telemetry(1, mass_hat_kg=None, d_hat_f_n=None, motor_cmd=(0.25,))),
+        'comma, "quote"',
+        None,
+    ),
+    (
+        *schema.flatten(_telemetry(2, armed=False, mode="hold", state_source="truth")),
+        "two\nlines\r\n",
+        1e-300,
+    ),
     (*schema.flatten(_telemetry(3, sigma1=(1.0, 2.0, 3.0), motor_cmd=())), "ünïcödé → ✓", -0.0),
     (*schema.flatten(_telemetry(2**40, vehicle=255, run_id=2**31 - 1)), "", math.inf),
 ]
@@ -88,7 +113,9 @@ def test_recording_reads_back_exactly_with_typed_columns(tmp_path: Path) -> None
     dtypes = {column: recording.data[column].dtype.kind for column in COLUMNS}
     assert {dtypes[c] for c in ("vehicle", "run_id", "seq", "t_us", "armed")} == {"i"}
     assert recording.data["seq"].dtype == np.int64
-    assert {dtypes[c] for c in ("t_s", "pos_enu_m_0", "sigma1_0", "motor_cmd_3", "mass_hat_kg", "gain")} == {"f"}
+    assert {dtypes[c] for c in ("t_s", "pos_enu_m_0", "sigma1_0", "motor_cmd_3", "mass_hat_kg", "gain")} == {
+        "f"
+    }
     assert {dtypes[c] for c in ("mode", "state_source", "note")} == {"O"}
     assert recording.data["armed"].tolist() == [1, 1, 0, 1, 1]
 
@@ -112,7 +139,9 @@ def test_every_truncation_reads_a_prefix_of_the_rows(tmp_path: Path) -> None:
             continue
         assert recording.columns == COLUMNS, cut
         for index, column in enumerate(COLUMNS):
-            _assert_column_equal(recording.data[column], _expected_column(index, ROWS[:complete_rows]), column)
+            _assert_column_equal(
+                recording.data[column], _expected_column(index, ROWS[:complete_rows]), column
+            )
 
 
 @settings(max_examples=50, deadline=None)
@@ -145,7 +174,11 @@ def test_records_round_trip_through_a_recording(tmp_path: Path) -> None:
 
 def test_schema_columns_are_typed_for_every_record_type(tmp_path: Path) -> None:
     columns = (
-        *schema.columns(schema.Alert), "true_mass_kg", "true_vehicle", "err_norm_pred_m_0", "dt_s",
+        *schema.columns(schema.Alert),
+        "true_mass_kg",
+        "true_vehicle",
+        "err_norm_pred_m_0",
+        "dt_s",
     )
     path = tmp_path / "alerts.csv"
     with CsvRecordingWriter(path, columns, metadata={}) as writer:
@@ -187,7 +220,7 @@ def test_a_killed_writer_loses_only_the_unflushed_rows(tmp_path: Path) -> None:
     child = textwrap.dedent(
         f"""
         import sys, time
-        from quav_sitl.recording import CsvRecordingWriter
+        from quav_sitl.contracts.recording import CsvRecordingWriter
         writer = CsvRecordingWriter({str(path)!r}, ("seq", "x"), metadata={{}}, flush_every=10)
         for seq in range(35):
             writer.write_row((seq, seq / 10))
@@ -371,7 +404,7 @@ def test_npz_writer_killed_mid_write_leaves_no_final_file(tmp_path: Path) -> Non
     child = textwrap.dedent(
         f"""
         import numpy as np
-        from quav_sitl.recording import write_npz_atomic
+        from quav_sitl.contracts.recording import write_npz_atomic
         arrays = {{f"a{{i}}": np.full(2_500_000, float(i)) for i in range(10)}}  # 200 MB
         write_npz_atomic({str(path)!r}, arrays, {{"run_id": 1}})
         """

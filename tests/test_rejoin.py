@@ -1,5 +1,5 @@
 """A controller restarted mid-flight after a payload drop holds the vehicle (issue 10: kill -9 and restart
-the controller mid-flight; DESIGN.md §5).
+the controller mid-flight; docs/design.md §5).
 
 The loopback link drives the plant's `SimulatorCore` and the firmware exactly as the TCP link does
 (bit for bit, tests/test_sitl_link.py), so replacing the `FlightSoftware` object mid-run is what a new
@@ -13,10 +13,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from firmware_bridge import loopback
 from firmware_bridge.flight import FlightSoftware
-from quav_sitl.params import load_setup
-from quav_sitl.sitl.core import SimulatorCore
+from firmware_bridge.lockstep import loopback
+from quav_sitl.contracts.params import load_setup
+from quav_sitl.lockstep.core import SimulatorCore
 
 HOLD_S = 10.0
 

@@ -12,8 +12,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from quav_sitl import schema
-from quav_sitl.schema import SCHEMAS, Alert, Forecast, SchemaError, Telemetry, Truth
+from quav_sitl.contracts import schema
+from quav_sitl.contracts.schema import SCHEMAS, Alert, Forecast, SchemaError, Telemetry, Truth
 
 # ---------------------------------------------------------------------------------------------------------
 # Strategies
@@ -108,11 +108,28 @@ any_record = telemetry() | truth() | forecast() | alert()
 
 def _telemetry_fields() -> dict[str, Any]:
     return dict(
-        vehicle=1, run_id=7, seq=3, t_s=1.5, t_us=1_500_000, pos_enu_m=(0.1, 0.2, 1.0),
-        vel_enu_mps=(0.0, 0.0, 0.0), ref_enu_m=(0.0, 0.0, 1.0), err_enu_m=(0.1, 0.2, 0.0), err_norm_m=0.25,
-        euler_rad=(0.0, 0.0, 0.5), euler_cmd_rad=(0.0, 0.0, 0.5), u1_n=14.7, u2_nm=(0.0, 0.0, 0.0),
-        mass_hat_kg=1.5, d_hat_f_n=(0.0, 0.0, 0.1), sigma1=None, sigma2=None,
-        motor_cmd=(0.5, 0.5, 0.5, 0.5), armed=True, mode="offboard", state_source="estimate",
+        vehicle=1,
+        run_id=7,
+        seq=3,
+        t_s=1.5,
+        t_us=1_500_000,
+        pos_enu_m=(0.1, 0.2, 1.0),
+        vel_enu_mps=(0.0, 0.0, 0.0),
+        ref_enu_m=(0.0, 0.0, 1.0),
+        err_enu_m=(0.1, 0.2, 0.0),
+        err_norm_m=0.25,
+        euler_rad=(0.0, 0.0, 0.5),
+        euler_cmd_rad=(0.0, 0.0, 0.5),
+        u1_n=14.7,
+        u2_nm=(0.0, 0.0, 0.0),
+        mass_hat_kg=1.5,
+        d_hat_f_n=(0.0, 0.0, 0.1),
+        sigma1=None,
+        sigma2=None,
+        motor_cmd=(0.5, 0.5, 0.5, 0.5),
+        armed=True,
+        mode="offboard",
+        state_source="estimate",
     )
 
 
@@ -197,7 +214,9 @@ def test_unknown_extra_fields_are_ignored() -> None:
 
 def test_schemas_lists_every_record_type() -> None:
     assert dict(SCHEMAS) == {
-        "quav.alert/1": Alert, "quav.forecast/1": Forecast, "quav.telemetry/1": Telemetry,
+        "quav.alert/1": Alert,
+        "quav.forecast/1": Forecast,
+        "quav.telemetry/1": Telemetry,
         "quav.truth/1": Truth,
     }
     assert issubclass(SchemaError, ValueError)
@@ -309,14 +328,28 @@ def test_construction_validates_like_decoding(changes: dict[str, Any], message: 
 
 def test_each_record_type_checks_its_own_ranges() -> None:
     good_truth = dict(
-        vehicle=2, run_id=0, t_s=0.0, t_us=0, pos_enu_m=(0.0, 0.0, 0.0), vel_enu_mps=(0.0, 0.0, 0.0),
-        euler_rad=(0.0, 0.0, 0.0), mass_kg=1.5, d_f_n=(0.0, 0.0, 0.0), d_tau_nm=(0.0, 0.0, 0.0),
+        vehicle=2,
+        run_id=0,
+        t_s=0.0,
+        t_us=0,
+        pos_enu_m=(0.0, 0.0, 0.0),
+        vel_enu_mps=(0.0, 0.0, 0.0),
+        euler_rad=(0.0, 0.0, 0.0),
+        mass_kg=1.5,
+        d_f_n=(0.0, 0.0, 0.0),
+        d_tau_nm=(0.0, 0.0, 0.0),
     )
     Truth(**good_truth)
     with pytest.raises(SchemaError, match=r"^quav\.truth/1: field 'mass_kg' must be > 0, got 0\.0$"):
         Truth(**(good_truth | {"mass_kg": 0}))
     good_forecast = dict(
-        vehicle=1, run_id=0, t_s=0.02, t_us=20_000, dt_s=0.02, horizon_s=1.0, err_norm_pred_m=(0.1,),
+        vehicle=1,
+        run_id=0,
+        t_s=0.02,
+        t_us=20_000,
+        dt_s=0.02,
+        horizon_s=1.0,
+        err_norm_pred_m=(0.1,),
         model="persistence",
     )
     Forecast(**good_forecast)
@@ -328,8 +361,15 @@ def test_each_record_type_checks_its_own_ranges() -> None:
     with pytest.raises(SchemaError, match=r"^quav\.forecast/1: field 'dt_s' must be > 0, got -0\.02$"):
         Forecast(**(good_forecast | {"dt_s": -0.02}))
     good_alert = dict(
-        vehicle=1, run_id=0, t_s=0.02, t_us=20_000, level="warning", peak_pred_m=0.6, threshold_m=0.5,
-        horizon_s=1.0, message="",
+        vehicle=1,
+        run_id=0,
+        t_s=0.02,
+        t_us=20_000,
+        level="warning",
+        peak_pred_m=0.6,
+        threshold_m=0.5,
+        horizon_s=1.0,
+        message="",
     )
     Alert(**good_alert)
     with pytest.raises(SchemaError) as caught:
@@ -342,8 +382,16 @@ def test_each_record_type_checks_its_own_ranges() -> None:
 def test_expected_type_rejects_other_schemas() -> None:
     payload = schema.encode(
         Truth(
-            vehicle=1, run_id=0, t_s=0.0, t_us=0, pos_enu_m=(0.0, 0.0, 0.0), vel_enu_mps=(0.0, 0.0, 0.0),
-            euler_rad=(0.0, 0.0, 0.0), mass_kg=1.5, d_f_n=(0.0, 0.0, 0.0), d_tau_nm=(0.0, 0.0, 0.0),
+            vehicle=1,
+            run_id=0,
+            t_s=0.0,
+            t_us=0,
+            pos_enu_m=(0.0, 0.0, 0.0),
+            vel_enu_mps=(0.0, 0.0, 0.0),
+            euler_rad=(0.0, 0.0, 0.0),
+            mass_kg=1.5,
+            d_f_n=(0.0, 0.0, 0.0),
+            d_tau_nm=(0.0, 0.0, 0.0),
         )
     )
     with pytest.raises(SchemaError) as caught:
@@ -361,20 +409,45 @@ def test_expected_type_rejects_other_schemas() -> None:
 def test_columns_flatten_vectors_and_omit_the_schema_field() -> None:
     names = schema.columns(Telemetry)
     assert names[:8] == (
-        "vehicle", "run_id", "seq", "t_s", "t_us", "pos_enu_m_0", "pos_enu_m_1", "pos_enu_m_2",
+        "vehicle",
+        "run_id",
+        "seq",
+        "t_s",
+        "t_us",
+        "pos_enu_m_0",
+        "pos_enu_m_1",
+        "pos_enu_m_2",
     )
     assert names[-7:] == (
-        "motor_cmd_0", "motor_cmd_1", "motor_cmd_2", "motor_cmd_3", "armed", "mode", "state_source",
+        "motor_cmd_0",
+        "motor_cmd_1",
+        "motor_cmd_2",
+        "motor_cmd_3",
+        "armed",
+        "mode",
+        "state_source",
     )
     assert "schema" not in names and len(set(names)) == len(names) == 45
     assert schema.columns(Truth, prefix="true_")[:3] == ("true_vehicle", "true_run_id", "true_t_s")
     assert len(schema.columns(Forecast)) == 6 + 50 + 1  # ..., err_norm_pred_m_0..49, model
     assert schema.columns(Alert) == (
-        "vehicle", "run_id", "t_s", "t_us", "level", "peak_pred_m", "threshold_m", "horizon_s", "message",
+        "vehicle",
+        "run_id",
+        "t_s",
+        "t_us",
+        "level",
+        "peak_pred_m",
+        "threshold_m",
+        "horizon_s",
+        "message",
     )
     kinds = dict(zip(names, schema.column_kinds(Telemetry), strict=True))
     assert [kinds[n] for n in ("vehicle", "t_s", "pos_enu_m_0", "armed", "mode")] == [
-        "int", "float", "float", "bool", "str",
+        "int",
+        "float",
+        "float",
+        "bool",
+        "str",
     ]
 
 

@@ -9,11 +9,11 @@ import logging
 import numpy as np
 import pytest
 
-from firmware_bridge import simulate as sim
-from firmware_bridge.metrics import tracking_metrics
-from firmware_bridge.simulate import RunStatus, SimResult, simulate
-from quav_sitl.options import add_common_arguments, build_config
-from quav_sitl.params import load_gains
+from firmware_bridge.harness import simulate as sim
+from firmware_bridge.harness.metrics import tracking_metrics
+from firmware_bridge.harness.simulate import RunStatus, SimResult, simulate
+from quav_sitl.contracts.params import load_gains
+from quav_sitl.tools.options import add_common_arguments, build_config
 
 
 def _finite(result: SimResult) -> bool:
@@ -23,7 +23,7 @@ def _finite(result: SimResult) -> bool:
 
 @pytest.mark.slow
 def test_paper_time_varying_smc_steady_state() -> None:
-    """DESIGN.md §4 paper mode, the paper's gains: steady-state RMS per mass segment, m̂ bounded.
+    """docs/design.md §4 paper mode, the paper's gains: steady-state RMS per mass segment, m̂ bounded.
 
     Measured: 0.39 / 0.68 / 1.18 cm (3.5 / 1.8 / 0.9 kg). The last segment cannot reach 1 cm with the
     paper's outer-loop gains: with an exact inner loop and m̂ = m, the point-mass loop alone gives
@@ -150,7 +150,7 @@ def test_cli_config_file_and_scenario_overrides(tmp_path) -> None:
 
 
 def test_paper_cli_writes_tables_and_figures(tmp_path) -> None:
-    from firmware_bridge import paper
+    from firmware_bridge.harness import paper
 
     out = tmp_path / "paper"
     args = _args("--out", str(out), "--scenarios", "paper-time-varying", "paper-constant-infeasible",
@@ -173,7 +173,7 @@ def test_plugin_controller_by_import_path() -> None:
 
 
 def test_paper_gains_diverge_above_half_a_millisecond() -> None:
-    """DESIGN.md §4: c2/J0 ≈ 3,950 s⁻¹, so the paper's inner loop diverges at a 1 ms step; the run
+    """docs/design.md §4: c2/J0 ≈ 3,950 s⁻¹, so the paper's inner loop diverges at a 1 ms step; the run
     stops with status "diverged" instead of raising or writing NaN."""
     result = simulate(
         "paper-time-varying", duration_s=1.0, overrides=["rates.physics_hz=1000", "rates.control_hz=1000"]

@@ -1,7 +1,7 @@
 """The codec's lean MAVLink 2 framing equals pymavlink's own, bit for bit and message for message.
 
 `codec._frame` builds the hot messages' frames and `codec.Parser` decodes well-formed frames without
-pymavlink's byte-at-a-time framer (quav_sitl/sitl/codec.py). Both are held here to pymavlink itself:
+pymavlink's byte-at-a-time framer (quav_sitl/lockstep/codec.py). Both are held here to pymavlink itself:
 the same bytes out, the same messages and rejection counts in, whatever the stream and its chunking.
 """
 
@@ -15,7 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
-from quav_sitl.sitl import codec
+from quav_sitl.lockstep import codec
 
 f32 = st.floats(width=32, allow_nan=True, allow_infinity=True)
 u8 = st.integers(0, 255)

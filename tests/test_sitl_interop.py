@@ -14,10 +14,10 @@ import sys
 import threading
 from pathlib import Path
 
-from quav_sitl import frames, params
-from quav_sitl.params import load_setup
+from quav_sitl.contracts import frames, params
+from quav_sitl.contracts.params import load_setup
+from quav_sitl.lockstep import codec
 from quav_sitl.physics import Plant, RotorCommand, steady_voltage
-from quav_sitl.sitl import codec
 
 SETPOINT = (1.0, -0.5, 2.0)
 
@@ -62,7 +62,7 @@ def _foreign_simulator(server: socket.socket, ticks: int, result: dict) -> None:
 
 def test_controller_flies_a_px4_convention_simulator_to_a_hover_setpoint(tmp_path: Path) -> None:
     # the controller is told the simulator's conventions by its vehicle file: quad-x order, speed commands
-    quadx = (Path(params.__file__).parent / "data" / "vehicles" / "px4-quadx.toml").read_text()
+    quadx = (Path(params.__file__).parents[1] / "data" / "vehicles" / "px4-quadx.toml").read_text()
     vehicle_file = tmp_path / "px4-quadx-speed.toml"
     vehicle_file.write_text(quadx.replace('command = "voltage"', 'command = "speed"'))
     server = socket.create_server(("127.0.0.1", 0))

@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 import samples
 
-from firmware_bridge.loopback import fly_loopback
+from firmware_bridge.lockstep.loopback import fly_loopback
 from firmware_bridge.trajectories import from_params
-from quav_sitl.params import load_setup
-from quav_sitl.recording import read_csv_recording
+from quav_sitl.contracts.params import load_setup
+from quav_sitl.contracts.recording import read_csv_recording
 
 SCENARIO = "sitl-time-varying"
 

@@ -18,10 +18,10 @@ import pytest
 import samples
 from pymavlink.dialects.v20 import common as mavlink
 
-from quav_sitl.params import load_setup
+from quav_sitl.contracts.params import load_setup
+from quav_sitl.contracts.recording import read_csv_recording
+from quav_sitl.lockstep import codec
 from quav_sitl.physics import hover_speed, steady_voltage
-from quav_sitl.recording import read_csv_recording
-from quav_sitl.sitl import codec
 
 _free_port = samples.free_port
 
@@ -236,8 +236,8 @@ def test_second_plant_on_a_taken_port_fails_cleanly() -> None:
 
 def test_a_runaway_vehicle_faster_than_hil_gps_can_say_is_encoded_saturated() -> None:
     """HIL_GPS velocities are int16 cm/s: 400 m/s saturates at 327.67 m/s instead of failing to encode."""
+    from quav_sitl.lockstep import codec
     from quav_sitl.physics.sensors import GpsSample
-    from quav_sitl.sitl import codec
 
     fast = GpsSample(
         t_us=1_000_000, lat_deg_e7=473977420, lon_deg_e7=85455940, alt_mm=490_000,

@@ -72,10 +72,10 @@ def _children(parent: int) -> dict[str, int]:
             argv = (entry / "cmdline").read_bytes().split(b"\0")
         except (OSError, IndexError, ValueError):
             continue
-        if ppid != parent or b"quav_sitl.cli" not in argv:
+        if ppid != parent or b"quav_sitl.tools.cli" not in argv:
             continue
         args = [a.decode() for a in argv if a]
-        kind = args[args.index("quav_sitl.cli") + 1]
+        kind = args[args.index("quav_sitl.tools.cli") + 1]
         name = kind
         if "--instance" in args:
             name = f"{kind}-{int(args[args.index('--instance') + 1]) + 1}"
@@ -199,8 +199,8 @@ def _flood(watch: _MavWatch, vehicle: int, seconds: float) -> int:
 
 
 def test_soak(tmp_path: Path) -> None:
-    from quav_sitl import zenoh_io
-    from quav_sitl.zenoh_io import ZenohOptions
+    from quav_sitl.tools import zenoh_io
+    from quav_sitl.tools.zenoh_io import ZenohOptions
 
     rng = random.Random(int(os.environ.get("QUAV_SOAK_SEED", "1")))
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
@@ -214,7 +214,7 @@ def test_soak(tmp_path: Path) -> None:
     rss: dict[tuple[str, int], list[tuple[float, float]]] = {}
     with stderr_path.open("w") as stderr:
         proc = subprocess.Popen(
-            [sys.executable, "-m", "quav_sitl.cli", "up", *argv],
+            [sys.executable, "-m", "quav_sitl.tools.cli", "up", *argv],
             stdout=subprocess.PIPE, stderr=stderr, text=True, start_new_session=True,
         )  # fmt: skip
         try:

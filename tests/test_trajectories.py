@@ -17,7 +17,7 @@ from firmware_bridge.trajectories import (
     Spiral,
     from_params,
 )
-from quav_sitl.params import load_scenario
+from quav_sitl.contracts.params import load_scenario
 
 DERIVS = ("pos_enu_m", "vel_enu_mps", "acc_enu_mps2", "jerk_enu_mps3", "snap_enu_mps4")
 
@@ -133,7 +133,7 @@ def test_minimum_jerk_derivatives_are_consistent(t: float) -> None:
 
 
 def test_scenario_waypoints_use_minimum_jerk() -> None:
-    from quav_sitl.params import WaypointsReference
+    from quav_sitl.contracts.params import WaypointsReference
 
     ref = WaypointsReference(kind="waypoints", points_enu_m=((0.0, 0.0, 1.0), (1.0, 0.0, 1.0)), speed_mps=0.5)
     assert isinstance(from_params(ref), MinimumJerkWaypoints)

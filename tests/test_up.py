@@ -17,9 +17,10 @@ from pathlib import Path
 import pytest
 import samples
 
-from quav_sitl import cli, frames, up
-from quav_sitl.options import build_config
-from quav_sitl.zenoh_io import ZenohOptions
+from quav_sitl.contracts import frames
+from quav_sitl.tools import cli, up
+from quav_sitl.tools.options import build_config
+from quav_sitl.tools.zenoh_io import ZenohOptions
 
 _free_port = samples.free_port
 
@@ -57,7 +58,7 @@ def test_config_from_flags() -> None:
 
 @pytest.mark.parametrize("argv", [["--vehicles", "0"], ["--ready-timeout", "0"]])
 def test_bad_options_are_config_errors(argv: list[str]) -> None:
-    from quav_sitl.config import ConfigError
+    from quav_sitl.contracts.config import ConfigError
 
     with pytest.raises(ConfigError):
         _parse(argv)
@@ -89,8 +90,8 @@ def _lines(proc: subprocess.Popen[str], deadline: float) -> Iterator[str]:
 def test_up_two_vehicles_fly_and_stop_cleanly(tmp_path: Path) -> None:
     from pymavlink.dialects.v20 import common as mavlink
 
-    from quav_sitl import zenoh_io
-    from quav_sitl.zenoh_io import ZenohOptions
+    from quav_sitl.tools import zenoh_io
+    from quav_sitl.tools.zenoh_io import ZenohOptions
 
     first = 20  # instances 20 and 21: plants on TCP 4580/4581, ground stations on UDP 14560/14561
     for port in (4560 + first, 4561 + first):
@@ -113,7 +114,7 @@ def test_up_two_vehicles_fly_and_stop_cleanly(tmp_path: Path) -> None:
     seen: set[int] = set()
     with stderr_path.open("w") as stderr:
         proc = subprocess.Popen(
-            [sys.executable, "-m", "quav_sitl.cli", "up", *argv],
+            [sys.executable, "-m", "quav_sitl.tools.cli", "up", *argv],
             stdout=subprocess.PIPE,
             stderr=stderr,
             text=True,
@@ -242,7 +243,7 @@ def test_up_reports_a_child_that_dies_and_stops_the_stack(tmp_path: Path) -> Non
     stderr_path = tmp_path / "up.stderr"
     with stderr_path.open("w") as stderr:
         proc = subprocess.Popen(
-            [sys.executable, "-m", "quav_sitl.cli", "up", *argv],
+            [sys.executable, "-m", "quav_sitl.tools.cli", "up", *argv],
             stdout=subprocess.PIPE,
             stderr=stderr,
             text=True,
@@ -281,7 +282,7 @@ def _gone(pid: int) -> bool:
 def _start_up(argv: list[str], stderr_path: Path) -> tuple[subprocess.Popen[str], dict[str, int]]:
     with stderr_path.open("w") as stderr:
         proc = subprocess.Popen(
-            [sys.executable, "-m", "quav_sitl.cli", "up", *argv],
+            [sys.executable, "-m", "quav_sitl.tools.cli", "up", *argv],
             stdout=subprocess.PIPE,
             stderr=stderr,
             text=True,
@@ -375,7 +376,7 @@ def test_sigkill_of_up_leaves_no_orphans(tmp_path: Path) -> None:
         proc.wait()
         # no orphans is the promise here (the 2 s stop is tested elsewhere): the router once took
         # longer than 5 s to go after its SIGTERM in CI, cause not found; since then a stop signal
-        # arms a 5 s SIGALRM in every child (quav_sitl.process.EXIT_DEADLINE_S)
+        # arms a 5 s SIGALRM in every child (quav_sitl.tools.process.EXIT_DEADLINE_S)
         deadline = time.monotonic() + 10.0
         while not all(_gone(pid) for pid in pids.values()) and time.monotonic() < deadline:
             time.sleep(0.05)
@@ -389,7 +390,7 @@ def test_sigkill_of_up_leaves_no_orphans(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_a_killed_router_is_restarted_and_telemetry_resumes(tmp_path: Path) -> None:
-    from quav_sitl import zenoh_io
+    from quav_sitl.tools import zenoh_io
 
     instance = 45
     if not _port_is_free(4560 + instance):
@@ -517,10 +518,12 @@ def _zenoh_of(child: up.Child) -> ZenohOptions:
     """The zenoh options the child builds from its own argv, with its own parser and config class."""
     from firmware_bridge.controller import ControllerConfig
     from predictor_service.service import PredictorConfig
-    from quav_sitl.sitl.server import PlantConfig
+    from quav_sitl.lockstep.server import PlantConfig
 
     cls = {"plant": PlantConfig, "controller": ControllerConfig, "predictor": PredictorConfig}[child.kind]
-    args = cli.subcommand_parser(child.kind).parse_args(child.argv[4:])  # after python -m quav_sitl.cli KIND
+    args = cli.subcommand_parser(child.kind).parse_args(
+        child.argv[4:]
+    )  # after python -m quav_sitl.tools.cli KIND
     options: ZenohOptions = build_config(cls, args).zenoh  # type: ignore[attr-defined]
     return options
 
@@ -570,7 +573,7 @@ def test_the_status_table_tells_an_acl_stack_that_quav_alerts_needs_credentials(
 
 
 def test_a_role_file_that_names_its_endpoints_keeps_them(tmp_path: Path) -> None:
-    from quav_sitl import zenoh_io
+    from quav_sitl.tools import zenoh_io
 
     plant = tmp_path / "plant.json5"
     plant.write_text('{ connect: { endpoints: ["tcp/127.0.0.1:17002"] } }')
@@ -656,7 +659,8 @@ def test_up_runs_the_access_control_example_each_child_in_its_role(
     router's default deny, only the plant may publish truth, the controller telemetry, the predictor
     forecasts. The observer's subscription to telemetry is denied; a client without credentials
     cannot even connect."""
-    from quav_sitl import schema, zenoh_io
+    from quav_sitl.contracts import schema
+    from quav_sitl.tools import zenoh_io
 
     instance = 47
     vehicle = instance + 1

@@ -23,10 +23,11 @@ from pathlib import Path
 import pytest
 import samples
 
-from quav_sitl import schema, zenoh_io
-from quav_sitl.options import build_config
-from quav_sitl.record import RecordConfig
-from quav_sitl.recording import read_csv_recording
+from quav_sitl.contracts import schema
+from quav_sitl.contracts.recording import read_csv_recording
+from quav_sitl.tools import zenoh_io
+from quav_sitl.tools.options import build_config
+from quav_sitl.tools.recorder import RecordConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "zenoh" / "acl"
@@ -50,7 +51,7 @@ def in_root(monkeypatch: pytest.MonkeyPatch) -> None:
 def _router(tmp_path: Path, *, access_control: bool) -> Iterator[str]:
     port = _free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
-    argv = [sys.executable, "-m", "quav_sitl.cli", "router", "--zenoh-listen", endpoint]
+    argv = [sys.executable, "-m", "quav_sitl.tools.cli", "router", "--zenoh-listen", endpoint]
     if access_control:
         argv += ["--config", str(EXAMPLE / "router.toml")]
     with open(tmp_path / "router.err", "wb") as err:
@@ -220,7 +221,7 @@ def test_the_up_identity_sees_liveliness_tokens_and_no_telemetry(acl_router: str
 def test_the_router_keeps_loopback_when_the_config_table_names_no_listen_endpoint(
     in_root: None, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from quav_sitl import router
+    from quav_sitl.tools import router
 
     started: list[router.RouterConfig] = []
     monkeypatch.setattr(router, "main", lambda config: started.append(config) or 0)
@@ -234,7 +235,7 @@ def test_the_router_keeps_loopback_when_the_config_table_names_no_listen_endpoin
 def test_a_quav_process_joins_with_its_role_file(acl_router: str, tmp_path: Path) -> None:
     """`quav record --config examples/zenoh/acl/recorder.toml` records the controller's telemetry."""
     out = tmp_path / "rec"
-    argv = [sys.executable, "-m", "quav_sitl.cli", "record", "--config", str(EXAMPLE / "recorder.toml"),
+    argv = [sys.executable, "-m", "quav_sitl.tools.cli", "record", "--config", str(EXAMPLE / "recorder.toml"),
             "--zenoh-connect", acl_router, "--out-dir", str(out), "--max-samples", "20"]  # fmt: skip
     with open(tmp_path / "record.err", "wb") as err:
         recorder = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=err, cwd=ROOT)

@@ -22,8 +22,8 @@ import pytest
 import samples
 import zenoh
 
-from quav_sitl import router
-from quav_sitl.zenoh_io import (
+from quav_sitl.tools import router
+from quav_sitl.tools.zenoh_io import (
     ZenohOptions,
     alerts_key,
     alive_key,
@@ -110,10 +110,10 @@ def processes() -> Iterator[list[subprocess.Popen[str]]]:
 
 @pytest.fixture
 def start_router(processes: list[subprocess.Popen[str]]) -> Callable[[str], subprocess.Popen[str]]:
-    """Start `python -m quav_sitl.router --listen EP` and wait until its port accepts TCP connections."""
+    """Start `python -m quav_sitl.tools.router --listen EP` and wait until its port accepts TCP connections."""
 
     def start(endpoint: str) -> subprocess.Popen[str]:
-        proc = spawn(["-m", "quav_sitl.router", "--listen", endpoint])
+        proc = spawn(["-m", "quav_sitl.tools.router", "--listen", endpoint])
         processes.append(proc)
         wait_until(
             lambda: proc.poll() is not None or accepts_tcp(port_of(endpoint)),
@@ -130,7 +130,7 @@ def start_router(processes: list[subprocess.Popen[str]]) -> Callable[[str], subp
 PUBLISHER_SCRIPT = textwrap.dedent(
     """
     import sys, time
-    from quav_sitl import zenoh_io as z
+    from quav_sitl.tools import zenoh_io as z
     options = z.ZenohOptions() if sys.argv[1] == "default" else z.ZenohOptions(connect=(sys.argv[1],))
     with z.open_session(options) as session:
         token = z.declare_liveliness_token(session, z.alive_key(1, "plant"))
@@ -146,7 +146,7 @@ PUBLISHER_SCRIPT = textwrap.dedent(
 SUBSCRIBER_SCRIPT = textwrap.dedent(
     """
     import sys, time
-    from quav_sitl import zenoh_io as z
+    from quav_sitl.tools import zenoh_io as z
     options = z.ZenohOptions() if sys.argv[1] == "default" else z.ZenohOptions(connect=(sys.argv[1],))
     with z.open_session(options) as session:
         subscriber = z.declare_subscriber_channel(session, "quav/*/telemetry")
@@ -194,7 +194,7 @@ def test_default_options_meet_at_quav_router_on_7447(processes: list[subprocess.
     """The issue's case exactly: `quav router` and two processes, none given any zenoh option."""
     assert ZenohOptions().connect == router.RouterConfig().listen == ("tcp/127.0.0.1:7447",)
     assert not accepts_tcp(7447), "something already listens on 127.0.0.1:7447; stop it to run this test"
-    proc = spawn(["-m", "quav_sitl.cli", "router"])
+    proc = spawn(["-m", "quav_sitl.tools.cli", "router"])
     processes.append(proc)
     wait_until(lambda: proc.poll() is not None or accepts_tcp(7447), timeout_s=10, what="quav router on 7447")
     assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
@@ -306,7 +306,7 @@ def test_second_router_on_a_taken_port_exits_one_with_a_clear_message(
     processes: list[subprocess.Popen[str]],
 ) -> None:
     start_router(endpoint)
-    second = spawn(["-m", "quav_sitl.router", "--listen", endpoint])
+    second = spawn(["-m", "quav_sitl.tools.router", "--listen", endpoint])
     processes.append(second)
     _, err = second.communicate(timeout=10)
     assert second.returncode == 1
@@ -504,7 +504,7 @@ def test_zenoh_error_type_is_what_open_raises() -> None:
 def test_joined_subscribers_share_one_queue_and_a_full_queue_drops_the_newest(
     endpoint: str, start_router: Callable[[str], subprocess.Popen[str]]
 ) -> None:
-    from quav_sitl.zenoh_io import declare_subscriber_channels
+    from quav_sitl.tools.zenoh_io import declare_subscriber_channels
 
     start_router(endpoint)
     options = ZenohOptions(connect=(endpoint,))

@@ -14,7 +14,7 @@ from firmware_bridge.control.protocol import (
     ReferencePoint,
     VehicleState,
 )
-from quav_sitl.params import ControllerGains, Mode, Vehicle
+from quav_sitl.contracts.params import ControllerGains, Mode, Vehicle
 
 BUILTIN = ("smc", "pid", "se3")
 

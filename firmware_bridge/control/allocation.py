@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from firmware_bridge.control.protocol import Vec3
-from quav_sitl.params import Vehicle
+from quav_sitl.contracts.params import Vehicle
 
 
 @dataclass(frozen=True, slots=True)

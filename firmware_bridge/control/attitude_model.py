@@ -1,13 +1,13 @@
 """Scalar fast path of the Euler–Lagrange attitude model used inside the controllers.
 
-The reference implementation is `quav_sitl.euler_lagrange` (W(Θ), J(Θ) = Wᵀ·I·W, C by Christoffel
-symbols, DESIGN.md §3 items 2–3); `tests/test_control_attitude_model.py` holds these functions to it.
+The reference implementation is `quav_sitl.physics.euler_lagrange` (W(Θ), J(Θ) = Wᵀ·I·W, C by Christoffel
+symbols, docs/design.md §3 items 2–3); `tests/test_control_attitude_model.py` holds these functions to it.
 Only the products the control laws need are computed, in plain floats:
 
 - J0(Θ)·a, with J of eq. 4 written out;
 - C0(Θ, Θ̇)·Θ̇ = Wᵀ·(I·Ẇ·Θ̇ + ω × I·ω), ω = W·Θ̇ — the same vector as the Christoffel C times Θ̇,
   because J·Θ̈ + C·Θ̇ = Wᵀ·(I·ω̇ + ω × I·ω) and ω̇ = W·Θ̈ + Ẇ·Θ̇;
-- W⁻ᵀ·U2, the body torque that produces U2 in Euler coordinates (DESIGN.md §3 item 2).
+- W⁻ᵀ·U2, the body torque that produces U2 in Euler coordinates (docs/design.md §3 item 2).
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ def j_times(phi: float, theta: float, inertia: Vec3, a: Vec3) -> Vec3:
 
 
 def c_times_rate(phi: float, theta: float, dphi: float, dtheta: float, dpsi: float, inertia: Vec3) -> Vec3:
-    """C(Θ, Θ̇)·Θ̇ (DESIGN.md §3 item 3) as Wᵀ·(I·Ẇ·Θ̇ + ω × I·ω)."""
+    """C(Θ, Θ̇)·Θ̇ (docs/design.md §3 item 3) as Wᵀ·(I·Ẇ·Θ̇ + ω × I·ω)."""
     ixx, iyy, izz = inertia
     sp, cp = math.sin(phi), math.cos(phi)
     st, ct = math.sin(theta), math.cos(theta)
@@ -48,7 +48,7 @@ def c_times_rate(phi: float, theta: float, dphi: float, dtheta: float, dpsi: flo
     bx = ixx * ax + wy * hz - wz * hy
     by = iyy * ay + wz * hx - wx * hz
     bz = izz * az + wx * hy - wy * hx
-    # Wᵀ·b: the C·Θ̇ of eq. 5 (Christoffel form, DESIGN.md §3 item 3)
+    # Wᵀ·b: the C·Θ̇ of eq. 5 (Christoffel form, docs/design.md §3 item 3)
     return (bx, cp * by - sp * bz, -st * bx + sp * ct * by + cp * ct * bz)
 
 

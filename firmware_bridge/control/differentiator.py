@@ -4,7 +4,7 @@
     ε³·ẋ3 = −2^{3/5}·4·sig^{1/3}(x1 − v + sig^{9/7}(ε·x2)) − 4·sig^{3/5}(ε²·x3),
     y1 = x2 ≈ v̇,  y2 = x3 ≈ v̈,
 
-with sign-preserving powers sig^a(x) = |x|^a·sgn(x) and ε = 40 ms (DESIGN.md §3 item 12).
+with sign-preserving powers sig^a(x) = |x|^a·sgn(x) and ε = 40 ms (docs/design.md §3 item 12).
 
 Departures from the paper, both deliberate:
 
@@ -39,7 +39,7 @@ _P97 = 9.0 / 7.0
 
 
 def sig(x: float, a: float) -> float:
-    """|x|^a·sgn(x) (DESIGN.md §3 item 12)."""
+    """|x|^a·sgn(x) (docs/design.md §3 item 12)."""
     return math.copysign(abs(x) ** a, x)
 
 
@@ -75,7 +75,7 @@ class FiniteTimeDifferentiator:
 
     def update(self, v: float, dt_s: float) -> tuple[float, float, float]:
         """Advance by ``dt_s`` with the input held at ``v``; return (x1, x2, x3)."""
-        if not self.initialised:  # DESIGN.md §3 item 12: x1(0) = v(0), not 0
+        if not self.initialised:  # docs/design.md §3 item 12: x1(0) = v(0), not 0
             self.x1, self.x2, self.x3 = v, 0.0, 0.0
             self.v_prev = v
             self.initialised = True

@@ -7,7 +7,7 @@ As in PX4's mc_pos_control / mc_att_control / mc_rate_control: the velocity setp
 plus the trajectory's velocity, the thrust vector is m_hover·(a_sp + g·e3) with the tilt limited, the
 collective thrust is its projection on the current body z, the attitude error is the geometric one
 (½·vee(R_dᵀR − RᵀR_d)), the rate loop's derivative acts on the measured rate, and both integrators are
-clamped and frozen while disarmed or on the ground. Gains: `quav_sitl.params.PidGains` (tuning in
+clamped and frozen while disarmed or on the ground. Gains: `quav_sitl.contracts.params.PidGains` (tuning in
 README.md). No mass adaptation: the velocity integrator absorbs a wrong m_hover, slowly — that is the
 baseline's honest behaviour under the paper's mass steps. A controller joining a flight in progress
 flies on the mass it measured instead (`set_mass_estimate`).
@@ -35,7 +35,7 @@ from firmware_bridge.control.protocol import (
     ReferencePoint,
     VehicleState,
 )
-from quav_sitl.params import ControllerGains, Mode, Vehicle
+from quav_sitl.contracts.params import ControllerGains, Mode, Vehicle
 
 ACC_FILTER_S = 0.02  # time constant of the measured-acceleration low-pass (D term)
 

@@ -13,7 +13,7 @@ progress measures the mass while it holds hover thrust (`firmware_bridge.flight`
 class has it. The shipped three do.
 
 All vectors are plain tuples of floats (the hot path is scalar Python: NumPy on 3-element arrays
-costs microseconds per call). Frames: ENU world, FLU body, ZYX Euler angles (DESIGN.md §2).
+costs microseconds per call). Frames: ENU world, FLU body, ZYX Euler angles (docs/design.md §2).
 """
 
 from __future__ import annotations

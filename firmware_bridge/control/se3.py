@@ -9,7 +9,7 @@
 Ω_d is the reference's feed-forward from the flat outputs (Mellinger & Kumar 2011:
 h_Ω = (j − (b3·j)·b3)/|a + g|, Ω_d = (−h_Ω·b2, h_Ω·b1, ψ̇_d·e3·b3)), Ω̇_d is taken as zero.
 Gains are accelerations (scaled by the
-nominal mass and inertia), see `quav_sitl.params.Se3Gains`; the integral terms (Goodarzi, Lee & Lee
+nominal mass and inertia), see `quav_sitl.contracts.params.Se3Gains`; the integral terms (Goodarzi, Lee & Lee
 2013) are on by default because the paper's mass steps and constant disturbances are otherwise
 unmatched — set ``k_i = k_ri = 0`` for the controller as published in 2010.
 """
@@ -35,7 +35,7 @@ from firmware_bridge.control.protocol import (
     ReferencePoint,
     VehicleState,
 )
-from quav_sitl.params import ControllerGains, Mode, Vehicle
+from quav_sitl.contracts.params import ControllerGains, Mode, Vehicle
 
 
 class GeometricSe3(FiniteInputsGuard):

@@ -2,19 +2,19 @@
 
 Outer loop (`PositionLoop`): position error and sliding surface σ1 (eqs. 20–22), virtual control
 U_p = m̂·Ū_p − d̂_F (eqs. 23–24), adaptive laws for d̂_F and m̂ (eq. 26) with the projection of eqs.
-34–35 read as DESIGN.md §3 item 7 says (m̂ ∈ [m_min, m_max] with m_min > 0; d̂_F boxed; adaptation
+34–35 read as docs/design.md §3 item 7 says (m̂ ∈ [m_min, m_max] with m_min > 0; d̂_F boxed; adaptation
 frozen while disarmed, on the ground or saturated), then θ_d, φ_d and U1 (eqs. 44–46, with the row
-vectors and ψ_d of DESIGN.md §3 item 8), U_z kept positive and the commanded tilt limited.
+vectors and ψ_d of docs/design.md §3 item 8), U_z kept positive and the commanded tilt limited.
 
 Inner loop (`AttitudeLoop`): Θ_e, Θ̇_r, σ2 (eqs. 50–52) with ψ wrapped, and
 U2 = J0·Θ̈_r + C0·Θ̇ − c2·σ2 − η2·sat(σ2/Φ) (eq. 53), with J0, C0 built from the controller's own
 nominal inertia. φ̇_d, φ̈_d, θ̇_d, θ̈_d come from the differentiator of eq. 59; ψ_d and its derivatives
-from the trajectory. The body torque is τ = W⁻ᵀ·U2 (DESIGN.md §3 item 2).
+from the trajectory. The body torque is τ = W⁻ᵀ·U2 (docs/design.md §3 item 2).
 
 ``gains.smc.attitude_gain_scaling = "inertia"`` (realistic mode) multiplies c2 and η2 by J0, so that
 they are rates (s⁻¹) independent of the airframe: U2 = J0·(Θ̈_r − c2·σ2 − η2·sat(σ2/Φ)) + C0·Θ̇.
 
-What the paper's proof leaves open (DESIGN.md §3 item 14; not "fixed" here): eq. 30 should read
+What the paper's proof leaves open (docs/design.md §3 item 14; not "fixed" here): eq. 30 should read
 +c1·σ1; eq. 55 drops ½·σ2ᵀ·J̇0·σ2, which the C0·Θ̇ term of eq. 53 does not cancel; eq. 56 needs
 η2 ≥ ‖d1‖, but the paper's η2 = 0.25 is below ‖dΓ‖ ≈ 0.6–0.9 N·m — the attitude loop rejects dΓ
 through its high gain c2 (and the boundary layer), not through the switching term.
@@ -33,7 +33,7 @@ from firmware_bridge.control.protocol import (
     Vec3,
     VehicleState,
 )
-from quav_sitl.params import ControllerGains, Mode, SmcGains, Vehicle
+from quav_sitl.contracts.params import ControllerGains, Mode, SmcGains, Vehicle
 
 
 def _clip(x: float, lo: float, hi: float) -> float:
@@ -45,7 +45,7 @@ def _sat(x: float) -> float:
 
 
 def project_mass(m_hat: float, rate: float, m_min: float, m_max: float) -> float:
-    """Proj of eqs. 34–35 with the lower bound m_min > 0 (DESIGN.md §3 item 7): no growth at the top,
+    """Proj of eqs. 34–35 with the lower bound m_min > 0 (docs/design.md §3 item 7): no growth at the top,
     no shrinking at the bottom."""
     if (m_hat >= m_max and rate > 0.0) or (m_hat <= m_min and rate < 0.0):
         return 0.0
@@ -137,7 +137,7 @@ class PositionLoop:
         u1 = uz / (math.cos(phi_d) * math.cos(theta_d))  # (eq. 46)
         if adapt and not saturated:
             dt = self.dt_s
-            # (eq. 26) with the projection of eqs. 34–35 (DESIGN.md §3 item 7)
+            # (eq. 26) with the projection of eqs. 34–35 (docs/design.md §3 item 7)
             g1 = gn.gamma1
             bx, by, bz = gn.d_hat_max_n
             dh[0] = _clip(dh[0] + dt * project_box(dh[0], g1 * s1x, bx), -bx, bx)
@@ -184,7 +184,7 @@ class AttitudeLoop:
         phi, theta, psi = euler
         dphi, dtheta, dpsi = euler_rate
         l2 = gn.lambda2
-        # (eq. 50) (ψ wrapped: DESIGN.md §3 item 8)
+        # (eq. 50) (ψ wrapped: docs/design.md §3 item 8)
         e1, e2, e3 = phi - phi_d, theta - theta_d, wrap_pi(psi - ref.yaw_rad)
         de1, de2, de3 = dphi - dphi_d, dtheta - dtheta_d, dpsi - ref.yaw_rate_rad_s
         # (eq. 52): σ2 = Θ̇_e + λ2·Θ_e

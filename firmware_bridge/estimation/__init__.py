@@ -22,8 +22,8 @@ from firmware_bridge.estimation.protocol import (
     imu_input_from_sample,
 )
 from firmware_bridge.estimation.truth import TruthEstimator
-from quav_sitl.frames import GeoPoint
-from quav_sitl.sitl.codec import FIELDS_ALL, FIELDS_RESET
+from quav_sitl.contracts.frames import GeoPoint
+from quav_sitl.lockstep.codec import FIELDS_ALL, FIELDS_RESET
 
 STATE_SOURCES = ("estimate", "truth")
 

@@ -28,7 +28,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from quav_sitl.frames import quat_to_euler, rotation_to_quat
+from quav_sitl.contracts.frames import quat_to_euler, rotation_to_quat
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]

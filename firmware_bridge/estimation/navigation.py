@@ -15,7 +15,7 @@ position/velocity is propagated with the same input every tick and pulled toward
 with time constant ``output_tau_s`` (0.5 s; the idea of PX4 EKF2's output predictor): continuous, and
 no slower in the dynamics (the accelerometer drives both). A reset to GPS snaps the output too.
 
-Start, also while airborne (DESIGN.md §5): the first valid IMU sample sets the attitude from accel +
+Start, also while airborne (docs/design.md §5): the first valid IMU sample sets the attitude from accel +
 mag (TRIAD); the first valid fix sets position (horizontal from GPS, height from GPS and the mean of
 the baro samples received so far, weighted by their variances) and velocity (GPS). ``initialised``
 is true once both happened; ``attitude_valid`` once the 2 s start-up phase is over.
@@ -29,8 +29,8 @@ from dataclasses import dataclass
 from firmware_bridge.estimation.attitude import AttitudeParams, MahonyAttitude
 from firmware_bridge.estimation.position import KalmanPosition, PositionParams
 from firmware_bridge.estimation.protocol import GpsInput, ImuInput, StateEstimate
-from quav_sitl.frames import GeoPoint, geodetic_to_enu, quat_to_euler
-from quav_sitl.sitl.codec import FIELDS_ACCEL, FIELDS_GYRO, FIELDS_MAG, FIELDS_RESET
+from quav_sitl.contracts.frames import GeoPoint, geodetic_to_enu, quat_to_euler
+from quav_sitl.lockstep.codec import FIELDS_ACCEL, FIELDS_GYRO, FIELDS_MAG, FIELDS_RESET
 
 Vec3 = tuple[float, float, float]
 _PRESSURE_ALT = 1 << 11

@@ -5,7 +5,7 @@ degE7, mm, cm/s), so a decoded pymavlink message, an `ImuSample`/`GpsSample` of 
 hand-made tuple all arrive the same way: plain Python floats and ints (HIL_SENSOR's fields are float32
 on the wire; HIL_GPS's are integers). The adapters below build them.
 
-The output is ENU/FLU (DESIGN.md §2): ``pos_enu_m``, ``vel_enu_mps``, ``q_wxyz`` (body FLU → world ENU),
+The output is ENU/FLU (docs/design.md §2): ``pos_enu_m``, ``vel_enu_mps``, ``q_wxyz`` (body FLU → world ENU),
 ``euler_rad`` (ZYX: roll, pitch, yaw), ``omega_body_rad_s`` (FLU, gyro bias removed) and Θ̇ = W⁻¹·ω.
 """
 
@@ -15,8 +15,8 @@ import math
 import struct
 from typing import Any, NamedTuple, Protocol, runtime_checkable
 
-from quav_sitl.frames import GeoPoint
-from quav_sitl.sitl.codec import FIELDS_ALL  # HIL_SENSOR's groups are defined once, in the codec
+from quav_sitl.contracts.frames import GeoPoint
+from quav_sitl.lockstep.codec import FIELDS_ALL  # HIL_SENSOR's groups are defined once, in the codec
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]

@@ -1,7 +1,8 @@
 """`TruthEstimator`: the `Estimator` interface fed by ground truth (``--state-source truth``).
 
 The controller shell decodes HIL_STATE_QUATERNION (or ODOMETRY for the precise position), converts it
-to ENU/FLU with `quav_sitl.frames` and calls ``update_truth``. ``update_imu`` only keeps the time (and
+to ENU/FLU with `quav_sitl.contracts.frames` and calls ``update_truth``. ``update_imu`` only keeps the time
+(and
 counts bad samples); ``update_gps`` ignores fixes. Non-finite truth is counted and ignored.
 """
 
@@ -10,8 +11,8 @@ from __future__ import annotations
 import math
 
 from firmware_bridge.estimation.protocol import GpsInput, ImuInput, StateEstimate
-from quav_sitl.frames import GeoPoint, quat_to_euler
-from quav_sitl.sitl.codec import FIELDS_RESET
+from quav_sitl.contracts.frames import GeoPoint, quat_to_euler
+from quav_sitl.lockstep.codec import FIELDS_RESET
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]

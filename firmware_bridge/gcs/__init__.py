@@ -1,4 +1,4 @@
-"""The ground-station link: the controller as a PX4-compatible MAVLink vehicle (DESIGN.md §5, second half).
+"""The ground-station link: the controller as a PX4-compatible MAVLink vehicle (docs/design.md §5).
 
 - `link`: the endpoints (any pymavlink URLs), MAVLink 2 signing, the tlog;
 - `px4`: PX4's custom-mode encoding;

@@ -3,7 +3,7 @@
 Pure logic: `MissionProtocol.handle(msg, now_s=...)` takes one decoded pymavlink message and returns the
 replies (pymavlink message objects, for the caller to send) and warnings (for the caller to send as
 STATUSTEXT); `poll(now_s=...)` drives the retransmission timer. No sockets and no clock: ``now_s`` is the
-caller's monotonic wall time (DESIGN.md §2: the peer is a wall-clock ground station).
+caller's monotonic wall time (docs/design.md §2: the peer is a wall-clock ground station).
 
 What a ground station sees, following PX4's ``mavlink_mission.cpp``:
 

@@ -18,7 +18,7 @@ BAT1_V_CHARGED.
 SYS_AUTOSTART (PX4's airframe number: 4001 "Generic Quadcopter" (X) by default; `autostart_for` gives
 5001, "Generic Quadcopter +", for a vehicle whose rotors sit on the body axes).
 
-**Gains** (`quav_sitl.params.ControllerGains`): every numeric field of `SmcGains` under ``SMC_``,
+**Gains** (`quav_sitl.contracts.params.ControllerGains`): every numeric field of `SmcGains` under ``SMC_``,
 `PidGains` under ``PID_``, `Se3Gains` under ``SE3_`` (string fields, e.g. attitude_gain_scaling, are
 not parameters). The name is prefix + the field's abbreviation from the table below (units dropped,
 upper case), and a Vec3 field becomes three parameters with the suffixes ``_X``, ``_Y``, ``_Z``: the
@@ -75,8 +75,8 @@ from typing import Any, Literal, Protocol, runtime_checkable
 from pymavlink.dialects.v20 import common
 
 from firmware_bridge.settings import FlightSettings
-from quav_sitl.config import InvalidValue
-from quav_sitl.params import ControllerGains, Vehicle
+from quav_sitl.contracts.config import InvalidValue
+from quav_sitl.contracts.params import ControllerGains, Vehicle
 
 ParamKind = Literal["real32", "int32"]
 Source = Literal["settings", "identity", "smc", "pid", "se3"]

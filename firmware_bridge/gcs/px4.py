@@ -2,7 +2,7 @@
 
 ``custom_mode`` is a little-endian union of (uint16 reserved, uint8 main_mode, uint8 sub_mode), so
 custom_mode = main_mode << 16 | sub_mode << 24 (PX4's px4_custom_mode.h). The vehicle flies the modes
-of DESIGN.md §5; the others are known by name so that a refusal can say which mode was asked for.
+of docs/design.md §5; the others are known by name so that a refusal can say which mode was asked for.
 """
 
 from __future__ import annotations

@@ -4,13 +4,13 @@
 milliseconds of wall time, and while it waits for the plant). It reads every endpoint, answers the
 parameter, command, mission and offboard-setpoint protocols, sends the streams that are due at their
 wall-clock rates, turns the commander's events into STATUSTEXT and MISSION_ITEM_REACHED, forwards the
-predictor's alerts as STATUSTEXT, and runs the two wall-clock failsafes (DESIGN.md §2): ground-station
+predictor's alerts as STATUSTEXT, and runs the two wall-clock failsafes (docs/design.md §2): ground-station
 link loss (COM_DL_LOSS_T → NAV_DLL_ACT, only while flying a mode a ground station asked for) and
 offboard setpoint loss (COM_OF_LOSS_T → COM_OBL_ACT).
 
-Identity (DESIGN.md §5): HEARTBEAT at 1 Hz as a PX4 quadrotor (autopilot PX4, PX4's custom-mode
+Identity (docs/design.md §5): HEARTBEAT at 1 Hz as a PX4 quadrotor (autopilot PX4, PX4's custom-mode
 encoding, `firmware_bridge.gcs.px4`), sysid v, compid 1. Frames: the commander works in ENU/FLU; every
-conversion to MAVLink's NED/FRD is done with `quav_sitl.frames`. ``time_boot_ms`` is sim time, as in
+conversion to MAVLink's NED/FRD is done with `quav_sitl.contracts.frames`. ``time_boot_ms`` is sim time, as in
 PX4's lockstep SITL.
 """
 
@@ -30,7 +30,7 @@ from firmware_bridge.gcs import px4
 from firmware_bridge.gcs.link import GcsLinks, Received
 from firmware_bridge.gcs.mission import MissionItem, MissionProtocol
 from firmware_bridge.gcs.params import ParameterTable, autostart_for
-from quav_sitl import frames, schema
+from quav_sitl.contracts import frames, schema
 
 log = logging.getLogger("quav.controller.gcs")
 

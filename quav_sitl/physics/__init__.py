@@ -1,7 +1,7 @@
 """The plant: rigid-body dynamics, actuation, disturbances, ground contact, sensors (see README.md).
 
 Pure numerical core (`dynamics.step`, `sensors.SensorModel`) and thin stateful shells (`Plant`,
-`BatchedPlant`). World ENU, body FLU; MAVLink frames only at the boundary (`quav_sitl.frames`).
+`BatchedPlant`). World ENU, body FLU; MAVLink frames only at the boundary (`quav_sitl.contracts.frames`).
 """
 
 from quav_sitl.physics.batched import BatchedPlant

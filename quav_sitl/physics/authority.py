@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from quav_sitl.params import (
+from quav_sitl.contracts.params import (
     ConstantDisturbance,
     Disturbances,
     GustDisturbance,

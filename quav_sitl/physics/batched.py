@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from quav_sitl.params import Setup
+from quav_sitl.contracts.params import Setup
 from quav_sitl.physics.dynamics import (
     Consts,
     constants,

@@ -31,8 +31,8 @@ import math
 import numpy as np
 from numba import njit
 
-from quav_sitl.frames import ZURICH, GeoPoint
-from quav_sitl.params import (
+from quav_sitl.contracts.frames import ZURICH, GeoPoint
+from quav_sitl.contracts.params import (
     ConstantDisturbance,
     Disturbance,
     NoiseProfile,

@@ -1,4 +1,4 @@
-"""Disturbance profiles and the gust process (eqs. 62–63 and DESIGN.md §3 items 11, 13).
+"""Disturbance profiles and the gust process (eqs. 62–63 and docs/design.md §3 items 11, 13).
 
 A deterministic disturbance (none, constant, sinusoid, ramp) becomes a pure function of sim time,
 ``profile(t_s) -> (x, y, z)``. A gust is a per-axis first-order Gauss–Markov process ``mean + x`` whose
@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from quav_sitl.params import (
+from quav_sitl.contracts.params import (
     ConstantDisturbance,
     Disturbance,
     GustDisturbance,

@@ -6,7 +6,8 @@ ENU), ω (body FLU, rad/s), then the rotor speeds (rad/s) with rotor actuation.
     ṗ = v
     m·v̇ = R(q)·(0, 0, U1) − m·g·e3 + d_F                 (eq. 1, quaternion form)
     q̇ = ½·q ⊗ (0, ω)
-    I·ω̇ = τ_act + W⁻ᵀ·d_Γ − ω × I·ω                      (eq. 2 in body coordinates: DESIGN.md §3 items 2, 13)
+    I·ω̇ = τ_act + W⁻ᵀ·d_Γ − ω × I·ω                      (eq. 2 in body coordinates:
+                                                          docs/design.md §3 items 2, 13)
     Jr·ω̇_i = −(kr²/ρ)·ω_i − c·ω_i² + (kr/ρ)·u_i          (eq. 8), F_i = b·ω_i² (eq. 9)
     [U1, τ_act] = A·F                                      (eqs. 10–11 from the rotor geometry table)
 
@@ -117,7 +118,7 @@ def derivative(
     xxyy = qx * qx + qy * qy
     dgx, dgy, dgz = d_g
     if dgx != 0.0 or dgy != 0.0 or dgz != 0.0:
-        # τ_body += W⁻ᵀ·d_Γ (DESIGN.md §3 item 13)
+        # τ_body += W⁻ᵀ·d_Γ (docs/design.md §3 item 13)
         r20 = 2.0 * (xz - wy_)
         r21 = 2.0 * (yz + wx_)
         r22 = 1.0 - 2.0 * xxyy

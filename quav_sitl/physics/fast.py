@@ -14,7 +14,7 @@ import math
 from collections.abc import Callable
 from typing import Any
 
-from quav_sitl.params import ConstantDisturbance, Disturbance, RampDisturbance, SinusoidDisturbance
+from quav_sitl.contracts.params import ConstantDisturbance, Disturbance, RampDisturbance, SinusoidDisturbance
 from quav_sitl.physics.dynamics import constants
 from quav_sitl.physics.model import N_BODY, PlantModel
 

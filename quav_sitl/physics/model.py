@@ -8,8 +8,8 @@ from typing import Literal, NamedTuple
 
 import numpy as np
 
-from quav_sitl.frames import euler_to_quat
-from quav_sitl.params import GustDisturbance, Scenario, Setup, Vehicle
+from quav_sitl.contracts.frames import euler_to_quat
+from quav_sitl.contracts.params import GustDisturbance, Scenario, Setup, Vehicle
 from quav_sitl.physics.disturbances import Profile, make_profile
 
 Vec3 = tuple[float, float, float]
@@ -55,7 +55,7 @@ class PlantState(NamedTuple):
 class WrenchCommand:
     """Ideal actuation (paper mode): thrust U1 along body z (N) and a body torque τ_body (N·m, FLU).
 
-    τ_body is eq. 11's left side; a controller working in U2 coordinates sends W⁻ᵀ·U2 (DESIGN.md §3.2).
+    τ_body is eq. 11's left side; a controller working in U2 coordinates sends W⁻ᵀ·U2 (docs/design.md §3.2).
     """
 
     thrust_n: float

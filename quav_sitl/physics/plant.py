@@ -17,8 +17,8 @@ from types import ModuleType
 
 import numpy as np
 
-from quav_sitl.frames import ZURICH, GeoPoint, quat_to_euler
-from quav_sitl.params import Setup
+from quav_sitl.contracts.frames import ZURICH, GeoPoint, quat_to_euler
+from quav_sitl.contracts.params import Setup
 from quav_sitl.physics.backend import Backend, resolve
 from quav_sitl.physics.disturbances import GustProcess
 from quav_sitl.physics.dynamics import actuation_of, constants, step_vector, touch_down

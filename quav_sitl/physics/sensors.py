@@ -1,4 +1,4 @@
-"""Sensor models: what HIL_SENSOR and HIL_GPS carry (DESIGN.md §5), with noise from a `NoiseProfile`.
+"""Sensor models: what HIL_SENSOR and HIL_GPS carry (docs/design.md §5), with noise from a `NoiseProfile`.
 
 - accelerometer: specific force f = Rᵀ·(a + g·e3) in FRD (m/s²): (0, 0, −g) at rest, level;
 - gyro: body rates in FRD (rad/s);
@@ -22,8 +22,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from quav_sitl.frames import ZURICH, GeoPoint, enu_to_geodetic
-from quav_sitl.params import NoiseProfile, SensorNoise
+from quav_sitl.contracts.frames import ZURICH, GeoPoint, enu_to_geodetic
+from quav_sitl.contracts.params import NoiseProfile, SensorNoise
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]

@@ -1,10 +1,11 @@
-"""`quav up`: the whole stack as child processes (DESIGN.md §9, issue 9 item 1).
+"""`quav up`: the whole stack as child processes (docs/design.md §9, issue 9 item 1).
 
 It starts `quav router` (unless ``--no-router``), one predictor (unless ``--no-predictor``; before
 the vehicles, so that it sees each flight from its start), then per vehicle a plant (``--instance i``,
 TCP 4560+i, its spawn point `home_for_instance(i)`) and a controller (sysid i+1; ground stations on the
 shared ``--gcs`` URLs, default ``udpout:127.0.0.1:14550``, and on ``udpout:127.0.0.1:14540+i``), each as
-``python -m quav_sitl.cli ...`` in its own process group with its output piped. Readiness is awaited with
+``python -m quav_sitl.tools.cli ...`` in its own process group with its output piped. Readiness is awaited
+with
 deadlines, never fixed sleeps: the router's TCP port accepts connections, each plant logs "plant
 listening on tcp", each controller logs "connected to the plant" and its liveliness token
 ``quav/{v}/alive/controller`` is seen on zenoh, the predictor logs "serving". Every
@@ -17,7 +18,7 @@ non-zero exit, or the router/predictor exiting at all) is always reported (``qua
 code N``); with ``--restart stop`` (the default) the stack then stops with exit 1, with ``--restart
 always`` the child is started again (with a back-off; a child that dies `MAX_RESTARTS` times within
 `RESTART_WINDOW_S` stops the stack, so a crash loop ends but a long run survives many faults): a restarted
-controller joins the run in flight and holds position (DESIGN.md §5), a restarted predictor resumes
+controller joins the run in flight and holds position (docs/design.md §5), a restarted predictor resumes
 its forecasts. Children are asked to die with `quav up` (Linux: PR_SET_PDEATHSIG), so even a SIGKILL of
 `quav up` leaves no orphans behind.
 
@@ -50,8 +51,8 @@ from typing import IO
 
 import zenoh
 
-from quav_sitl.config import ConfigError, InvalidValue
-from quav_sitl.options import (
+from quav_sitl.contracts.config import ConfigError, InvalidValue
+from quav_sitl.tools.options import (
     GCS_INSTANCE_BASE_PORT,
     GCS_PORT,
     build_config,
@@ -59,8 +60,8 @@ from quav_sitl.options import (
     speed_argument,
     vehicle_id,
 )
-from quav_sitl.router import listen_endpoints_named
-from quav_sitl.zenoh_io import ZenohOptions, describe_zenoh_error
+from quav_sitl.tools.router import listen_endpoints_named
+from quav_sitl.tools.zenoh_io import ZenohOptions, describe_zenoh_error
 
 __all__ = ["CHILD_KINDS", "UpConfig", "ZenohRoleConfig", "add_arguments", "config_from_args", "main", "run"]
 
@@ -183,7 +184,7 @@ class UpConfig:
             raise InvalidValue(
                 "restart", f"must be one of {', '.join(RESTART_POLICIES)}, got {self.restart!r}"
             )
-        from firmware_bridge.gcs.link import Url, UrlError
+        from quav_sitl.contracts.urls import Url, UrlError
 
         for url in self.gcs:
             try:
@@ -302,7 +303,7 @@ def _zenoh_arguments(config: UpConfig, kind: str) -> list[str]:
 def plan(config: UpConfig) -> list[Child]:
     """The children of the stack: router, plants, controllers, predictor (started router first, then
     the predictor, the plants and the controllers)."""
-    base = [sys.executable, "-m", "quav_sitl.cli"]
+    base = [sys.executable, "-m", "quav_sitl.tools.cli"]
     zenoh_args = {kind: _zenoh_arguments(config, kind) for kind in CHILD_KINDS}
     common = ["--log-level", config.log_level]
     duration = [] if config.duration_s is None else ["--duration", repr(config.duration_s)]
@@ -482,7 +483,7 @@ def main(
     log_out: IO[str] | None = None,
 ) -> int:
     """`quav up`: run the stack until SIGINT/SIGTERM, ``stop``, the plants' runs end, or a child dies."""
-    from quav_sitl.process import EXIT_DEADLINE_S, setup_logging, stop_on_signals
+    from quav_sitl.tools.process import EXIT_DEADLINE_S, setup_logging, stop_on_signals
 
     setup_logging(config.log_level, name="quav.up")
     out = sys.stdout if out is None else out
@@ -509,7 +510,7 @@ class _Tokens:
         self.warn_at: float | None = None  # once, if the session has not opened by then
 
     def __call__(self) -> set[str]:
-        from quav_sitl import zenoh_io
+        from quav_sitl.tools import zenoh_io
 
         if self.session is None:
             options = ZenohOptions(
@@ -704,6 +705,6 @@ def run(args: argparse.Namespace) -> int:
 
 
 if __name__ == "__main__":  # the same as `quav up`
-    from quav_sitl.cli import main as quav
+    from quav_sitl.tools.cli import main as quav
 
     sys.exit(quav(["up", *sys.argv[1:]]))

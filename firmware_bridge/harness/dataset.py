@@ -33,7 +33,8 @@ metadata), so any flight can be flown again with ``load_setup(name, overrides=..
 With ``--no-shipped`` (``shipped = false``) variant 0 is left out and variants 1 … runs are flown, e.g.
 to keep a scenario that evaluates a model (``alert-ramp`` as shipped) out of its training data.
 
-Output: ONE CSV recording (DESIGN.md §7) with the columns of `quav record` (`quav_sitl.record.COLUMNS`,
+Output: ONE CSV recording (docs/design.md §7) with the columns of `quav record`
+(`quav_sitl.tools.recorder.COLUMNS`,
 rows built by the same `joined_row`): one flight per (vehicle, run_id), run_ids ``first_run_id``,
 ``first_run_id + 1``, …, rows at the telemetry rate (50 Hz), each a telemetry sample joined with the
 truth of the same ``t_us`` (the target ``err_norm_m`` = ‖P − P_d‖ from the controller's estimate).
@@ -56,11 +57,11 @@ import numpy as np
 
 from firmware_bridge.control import ControllerSpecError
 from firmware_bridge.flight import FlightSoftware
-from firmware_bridge.loopback import LoopbackRun, fly_loopback
-from quav_sitl import __version__, options, record, schema
-from quav_sitl.config import ConfigError, InvalidValue
-from quav_sitl.options import build_config
-from quav_sitl.params import (
+from firmware_bridge.lockstep.loopback import LoopbackRun, fly_loopback
+from quav_sitl import __version__
+from quav_sitl.contracts import schema
+from quav_sitl.contracts.config import ConfigError, InvalidValue
+from quav_sitl.contracts.params import (
     ConstantDisturbance,
     Disturbance,
     GustDisturbance,
@@ -70,10 +71,12 @@ from quav_sitl.params import (
     SinusoidDisturbance,
     load_setup,
 )
-from quav_sitl.process import Interrupted, SignalGuard
-from quav_sitl.recording import CsvRecordingWriter
+from quav_sitl.contracts.recording import CsvRecordingWriter
+from quav_sitl.tools import options, recorder
+from quav_sitl.tools.options import build_config
+from quav_sitl.tools.process import Interrupted, SignalGuard
 
-log = logging.getLogger("firmware_bridge.dataset")
+log = logging.getLogger("firmware_bridge.harness.dataset")
 
 DATASET_FORMAT = "quav.dataset/1"
 STATE_SOURCES = ("estimate", "truth")
@@ -327,10 +330,10 @@ def _truth_records(run: LoopbackRun, vehicle_id: int) -> dict[int, schema.Truth]
 
 
 def flight_rows(run: LoopbackRun, *, vehicle_id: int = 1) -> list[list[Any]]:
-    """The run's rows in `record.COLUMNS`: every telemetry sample joined with the truth of its ``t_us``
+    """The run's rows in `recorder.COLUMNS`: every telemetry sample joined with the truth of its ``t_us``
     (a truth sample without telemetry, e.g. the final tick, is not a training row and is left out)."""
     truth = _truth_records(run, vehicle_id)
-    return [record.joined_row(tel, truth.get(tel.t_us)) for tel in run.telemetry]
+    return [recorder.joined_row(tel, truth.get(tel.t_us)) for tel in run.telemetry]
 
 
 # ------------------------------------------------------------------------------------- process shell
@@ -433,7 +436,7 @@ def main(config: DatasetConfig) -> int:
 
     SIGINT/SIGTERM stop it within a flight and it exits 0: the flight in the air is dropped, every
     flight already flown is in the file, whole (its rows are written with signals held)."""
-    from quav_sitl.process import setup_logging
+    from quav_sitl.tools.process import setup_logging
 
     setup_logging(config.log_level, name=log.name)
     with SignalGuard() as guard:
@@ -475,7 +478,7 @@ def _make_dataset(config: DatasetConfig, guard: SignalGuard) -> int:
     try:
         with guard.deferred():  # the header is written whole
             writer = CsvRecordingWriter(
-                out, record.COLUMNS, metadata=metadata, flush_every=config.flush_every
+                out, recorder.COLUMNS, metadata=metadata, flush_every=config.flush_every
             )
     except OSError as exc:
         log.error("cannot write %s: %s", out, exc)

@@ -1,6 +1,7 @@
-"""`quav router`: a local zenoh router that the stack's client sessions meet at (DESIGN.md §6, §9).
+"""`quav router`: a local zenoh router that the stack's client sessions meet at (docs/design.md §6, §9).
 
-Run it as `python -m quav_sitl.router [--listen EP ...] [--max-runtime S]`, or call `main(RouterConfig())`.
+Run it as `python -m quav_sitl.tools.router [--listen EP ...] [--max-runtime S]`, or call
+`main(RouterConfig())`.
 It exits 0 on SIGINT/SIGTERM, on `stop`, or after `max_runtime_s`; 1 if it cannot listen.
 """
 
@@ -18,14 +19,14 @@ from dataclasses import dataclass, field
 
 import zenoh
 
-from quav_sitl.config import ConfigError
-from quav_sitl.options import build_config
-from quav_sitl.process import EXIT_DEADLINE_S, setup_logging, stop_on_signals
-from quav_sitl.zenoh_io import ZenohOptions, describe_zenoh_error, open_session
+from quav_sitl.contracts.config import ConfigError
+from quav_sitl.tools.options import build_config
+from quav_sitl.tools.process import EXIT_DEADLINE_S, setup_logging, stop_on_signals
+from quav_sitl.tools.zenoh_io import ZenohOptions, describe_zenoh_error, open_session
 
 __all__ = ["RouterConfig", "add_arguments", "listen_endpoints_named", "main", "run"]
 
-_log = logging.getLogger("quav_sitl.router")  # also under python -m
+_log = logging.getLogger("quav_sitl.tools.router")  # also under python -m
 
 _LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL")
 _WAIT_SLICE_S = 0.2
@@ -130,7 +131,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def listen_endpoints_named(file: zenoh.Config) -> tuple[str, ...]:
     """The router listen endpoints a zenoh config names itself; () if it keeps zenoh's default (for a
-    router ``tcp/[::]:7447``, every interface, which the stack never uses unasked: DESIGN.md §9)."""
+    router ``tcp/[::]:7447``, every interface, which the stack never uses unasked: docs/design.md §9)."""
     named = file.get_json("listen/endpoints")
     if named == zenoh.Config().get_json("listen/endpoints"):
         return ()
@@ -170,7 +171,9 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _parse_args(argv: Sequence[str] | None) -> RouterConfig:
-    parser = argparse.ArgumentParser(prog="python -m quav_sitl.router", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m quav_sitl.tools.router", description=__doc__.splitlines()[0]
+    )
     parser.add_argument(
         "--listen",
         action="append",

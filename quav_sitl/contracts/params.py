@@ -9,8 +9,9 @@ Four kinds of file ship in ``quav_sitl/data/``, each loaded by name or by path:
   schedule, disturbances, reference, duration, seed.
 
 `load_setup` loads a scenario together with the vehicle, gains and noise files it names, applying
-``--set`` overrides. All errors are `ConfigError`s naming the file and the key (see `quav_sitl.config`).
-Frames: ENU world, FLU body (DESIGN.md §2). Units are in the field names.
+``--set`` overrides. All errors are `ConfigError`s naming the file and the key (see
+`quav_sitl.contracts.config`).
+Frames: ENU world, FLU body (docs/design.md §2). Units are in the field names.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from quav_sitl.config import ConfigError, InvalidValue, from_mapping, merge, read_toml
+from quav_sitl.contracts.config import ConfigError, InvalidValue, from_mapping, merge, read_toml
 
 Vec3 = tuple[float, float, float]
 Mode = Literal["paper", "realistic"]
@@ -188,7 +189,7 @@ class SmcGains:
     eta2: float
     lambda2: Vec3
     boundary_layer: float  # Φ of sat(σ2/Φ)
-    mass_min_kg: float  # eq. 35's lower bound (DESIGN.md §3 item 7: positive)
+    mass_min_kg: float  # eq. 35's lower bound (docs/design.md §3 item 7: positive)
     mass_max_kg: float
     mass_hat_initial_kg: float
     d_hat_max_n: Vec3  # box bound on d̂_F
@@ -196,7 +197,7 @@ class SmcGains:
     differentiator_eps_s: float  # ε of eq. 59
     nominal_inertia_kg_m2: Vec3  # the controller's own I0, from which J0 and C0 are built
     # "absolute": eq. 53 as printed (c2, η2 in N·m per unit σ2); "inertia": c2, η2 are rates (s⁻¹)
-    # multiplied by J0 (acceleration-level gains, DESIGN.md §4's realistic tuning).
+    # multiplied by J0 (acceleration-level gains, docs/design.md §4's realistic tuning).
     attitude_gain_scaling: Literal["absolute", "inertia"] = "absolute"
 
     def __post_init__(self) -> None:
@@ -482,7 +483,7 @@ Disturbance = NoDisturbance | ConstantDisturbance | SinusoidDisturbance | RampDi
 
 @dataclass(frozen=True)
 class Disturbances:
-    """d_F, a world-frame force (N), and d_Γ, a torque in the coordinates of U2 (N·m) (DESIGN.md §3.13).
+    """d_F, a world-frame force (N), and d_Γ, a torque in the coordinates of U2 (N·m) (docs/design.md §3.13).
 
     ``torque_scale`` multiplies d_Γ: the realistic scenarios scale eq. 63 into the rotors' authority.
     """
@@ -551,7 +552,7 @@ class AlertThresholds:
 
 @dataclass(frozen=True)
 class Scenario:
-    """One run of the stack: what flies, against what, for how long (DESIGN.md §4)."""
+    """One run of the stack: what flies, against what, for how long (docs/design.md §4)."""
 
     name: str
     mode: Mode

@@ -1,4 +1,4 @@
-"""`quav plant`: one vehicle's plant served over PX4's simulator protocol on TCP 4560+i (DESIGN.md §5).
+"""`quav plant`: one vehicle's plant served over PX4's simulator protocol on TCP 4560+i (docs/design.md §5).
 
 The plant is the TCP server (TCP_NODELAY, address reuse, 127.0.0.1 unless told otherwise); the controller
 connects as PX4 does. One controller at a time; one that disconnects can reconnect and resumes the same
@@ -19,14 +19,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from quav_sitl import schema
-from quav_sitl.config import InvalidValue
-from quav_sitl.options import build_config, home_for_instance, plant_port, speed_argument, vehicle_id
-from quav_sitl.params import load_setup
-from quav_sitl.recording import CsvRecordingWriter
-from quav_sitl.sitl import codec
-from quav_sitl.sitl.core import SimulatorCore
-from quav_sitl.zenoh_io import ZenohOptions
+from quav_sitl.contracts import schema
+from quav_sitl.contracts.config import InvalidValue
+from quav_sitl.contracts.params import load_setup
+from quav_sitl.contracts.recording import CsvRecordingWriter
+from quav_sitl.lockstep import codec
+from quav_sitl.lockstep.core import SimulatorCore
+from quav_sitl.tools.options import build_config, home_for_instance, plant_port, speed_argument, vehicle_id
+from quav_sitl.tools.zenoh_io import ZenohOptions
 
 _POLL_S = 0.05
 
@@ -78,7 +78,7 @@ class _TruthSink:
         self.vehicle = config.vehicle_id
         self.publisher = None
         if session is not None:
-            from quav_sitl import zenoh_io
+            from quav_sitl.tools import zenoh_io
 
             self.publisher = zenoh_io.declare_publisher(session, zenoh_io.truth_key(self.vehicle))
         self.writer: CsvRecordingWriter | None = None
@@ -269,13 +269,13 @@ def serve(config: PlantConfig, *, stop: threading.Event, session: Any = None) ->
 
 def main(config: PlantConfig, *, stop: threading.Event | None = None) -> int:
     """`quav plant`: serve until the runs are flown, SIGINT/SIGTERM, or ``stop``."""
-    from quav_sitl.process import EXIT_DEADLINE_S, setup_logging, stop_on_signals
+    from quav_sitl.tools.process import EXIT_DEADLINE_S, setup_logging, stop_on_signals
 
     setup_logging(config.log_level, name="quav.plant")
     with stop_on_signals(stop, exit_deadline_s=EXIT_DEADLINE_S) as stopping:
         if not config.publish_truth:
             return serve(config, stop=stopping)
-        from quav_sitl import zenoh_io
+        from quav_sitl.tools import zenoh_io
 
         with zenoh_io.alive_session(config.zenoh, zenoh_io.alive_key(config.vehicle_id, "plant")) as session:
             return serve(config, stop=stopping, session=session)

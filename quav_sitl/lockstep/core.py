@@ -1,4 +1,4 @@
-"""The plant's side of the lockstep simulator protocol, without sockets (DESIGN.md §5).
+"""The plant's side of the lockstep simulator protocol, without sockets (docs/design.md §5).
 
 `SimulatorCore` owns a `Plant` and speaks bytes: `greeting()` is what a newly connected controller
 receives (RUN_ID, then the pending tick's sensors), `handle(msg)` takes one decoded controller message
@@ -6,7 +6,7 @@ and returns the bytes to send back (the next tick's sensors once the pending tic
 endpoint (`quav plant`) and the in-process loopback link both drive this one class, so a SITL run and an
 in-process run of the same scenario and seed are the same flight, bit for bit.
 
-Lockstep rules, as written in DESIGN.md §5:
+Lockstep rules, as written in docs/design.md §5:
 - no sim time passes before the first answer: the pending tick's sensors are sent and the plant waits;
 - an answer pairs with the pending tick by ``time_usec``; an answer to another time is dropped and counted;
 - exactly one integration per answer; an invalid answer (non-finite or out-of-range controls) is counted
@@ -23,11 +23,11 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from quav_sitl.frames import ZURICH, GeoPoint
-from quav_sitl.params import Setup
+from quav_sitl.contracts.frames import ZURICH, GeoPoint
+from quav_sitl.contracts.params import Setup
+from quav_sitl.lockstep import codec
 from quav_sitl.physics import Plant, RotorCommand, rotor_command_from_controls
 from quav_sitl.physics.plant import Truth
-from quav_sitl.sitl import codec
 
 
 def new_run_id() -> int:
@@ -143,7 +143,9 @@ class SimulatorCore:
 
     def _command(self, controls: tuple[float, ...], armed: bool) -> RotorCommand:
         if self.wrench:
-            raise NotImplementedError("the ideal-wrench (paper) mode runs in process only (DESIGN.md §4)")
+            raise NotImplementedError(
+                "the ideal-wrench (paper) mode runs in process only (docs/design.md §4)"
+            )
         if not armed:
             controls = (0.0,) * self.n_motors
         return rotor_command_from_controls(self.setup.vehicle, controls)

@@ -1,6 +1,6 @@
 """Tracking metrics of a run (the tables of `quav paper`), pure functions of a `SimResult`.
 
-All errors are the Euclidean norm ‖P − P_d‖ (DESIGN.md §3 item 15), sampled at the recording rate.
+All errors are the Euclidean norm ‖P − P_d‖ (docs/design.md §3 item 15), sampled at the recording rate.
 
 - ``rms_m`` / ``max_m``: over the whole run; ``rms_after_5s_m`` / ``max_after_5s_m``: from t = 5 s;
 - ``segments``: per mass segment of the scenario's schedule, excluding the first ``settle_s`` (5 s)
@@ -13,7 +13,7 @@ All errors are the Euclidean norm ‖P − P_d‖ (DESIGN.md §3 item 15), sampl
 - saturation counts from the run's metadata (controller: U_z floor, tilt limit, thrust ceiling;
   allocation: thrust or roll/pitch cut; yaw: yaw torque cut);
 - ``feasible``: False when the controller saturated on more than half the ticks (the printed
-  45 N case of DESIGN.md §3 item 11).
+  45 N case of docs/design.md §3 item 11).
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from firmware_bridge.simulate import SimResult
+from firmware_bridge.harness.simulate import SimResult
 
 SETTLE_S = 5.0
 BAND_M = 0.05

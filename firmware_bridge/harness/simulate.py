@@ -3,34 +3,31 @@
 >>> result = simulate("paper-time-varying", controller="smc", duration_s=10.0)
 >>> result.err_norm_m.max(), result.metadata["status"]
 
-- `paper` mode (DESIGN.md §4): ideal wrench (U1, τ_body), plant and controller at the scenario's rate
+- `paper` mode (docs/design.md §4): ideal wrench (U1, τ_body), plant and controller at the scenario's rate
   (4 kHz), the exact float state handed straight to the controller.
 - `realistic` mode: rotors with the motor model, physics at ``physics_hz``, control at ``control_hz``;
   the controller's wrench goes through `Allocator` to ``controls[i]`` in [0, 1] and back through the
   plant's own `rotor_command_from_controls`, exactly the path of HIL_ACTUATOR_CONTROLS.
 
-The seam for the later loopback MAVLink link and estimator (DESIGN.md §5) is `StateLink`: the harness
+The seam for the later loopback MAVLink link and estimator (docs/design.md §5) is `StateLink`: the harness
 only ever sees the vehicle through ``link.observe(plant)``. `TruthLink` (the only implementation so
 far) hands over the plant's truth; the loopback link will encode HIL_SENSOR / HIL_GPS /
 HIL_STATE_QUATERNION with pymavlink, decode them and run the estimator there, and the command path will
 encode/decode HIL_ACTUATOR_CONTROLS in ``link.command``.
 
 Recording: every ``record_every``-th control tick (default: at most 500 Hz) one row of the telemetry
-columns (DESIGN.md §6–7) plus ``true_*`` truth columns; saturation counts cover every tick.
+columns (docs/design.md §6–7) plus ``true_*`` truth columns; saturation counts cover every tick.
 """
 
 from __future__ import annotations
 
 import argparse
-import enum
-import json
 import logging
 import math
 import os
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
@@ -38,37 +35,27 @@ import numpy as np
 from firmware_bridge.control import Controller, ControllerSpecError, VehicleState, make_controller
 from firmware_bridge.control.allocation import Allocator
 from firmware_bridge.control.attitude_model import euler_rates
+from firmware_bridge.harness.realistic import run_realistic
+from firmware_bridge.harness.result import VECTOR_COLUMNS, RunStatus, SimResult
 from firmware_bridge.trajectories import Trajectory, from_params
-from quav_sitl.config import ConfigError, overrides_to_mapping
-from quav_sitl.frames import quat_to_euler
-from quav_sitl.options import build_config
-from quav_sitl.params import Setup, load_setup
+from quav_sitl.contracts.config import ConfigError, overrides_to_mapping
+from quav_sitl.contracts.frames import quat_to_euler
+from quav_sitl.contracts.params import Setup, load_setup
 from quav_sitl.physics import Plant, PlantState, WrenchCommand, rotor_command_from_controls
-from quav_sitl.process import Interrupted, SignalGuard
-from quav_sitl.recording import (
-    CsvRecordingWriter,
-    read_csv_recording,
-    read_npz,
-    remove_stale_temporaries,
-    write_npz_atomic,
-)
+from quav_sitl.tools.options import build_config
+from quav_sitl.tools.process import Interrupted, SignalGuard
 
-log = logging.getLogger("firmware_bridge.simulate")
+log = logging.getLogger("firmware_bridge.harness.simulate")
 
 MAX_RECORD_HZ = 500
 DIVERGED_POS_M = 1.0e6
-
-
-class RunStatus(enum.Enum):
-    COMPLETED = "completed"
-    DIVERGED = "diverged"  # the state became non-finite or left a 1000 km box
 
 
 # ------------------------------------------------------------------------------------- state seam
 
 
 class StateLink(Protocol):
-    """How the controller sees the vehicle (the seam for the loopback MAVLink link, DESIGN.md §5)."""
+    """How the controller sees the vehicle (the seam for the loopback MAVLink link, docs/design.md §5)."""
 
     state_source: str
 
@@ -87,7 +74,7 @@ class TruthLink:
     state_source = "truth"
 
     def observe(self, plant: Plant, state: PlantState, *, armed: bool) -> VehicleState:
-        # SEAM (DESIGN.md §5): the loopback link encodes HIL_SENSOR/HIL_GPS/HIL_STATE_QUATERNION here,
+        # SEAM (docs/design.md §5): the loopback link encodes HIL_SENSOR/HIL_GPS/HIL_STATE_QUATERNION here,
         # decodes them and runs the estimator (or decodes truth) instead of reading `state` directly.
         return state_from_plant(plant.t_us / 1e6, state, armed=armed)
 
@@ -111,101 +98,6 @@ def state_from_plant(t_s: float, st: PlantState, *, armed: bool = True) -> Vehic
     )
 
 
-# ------------------------------------------------------------------------------------- result
-
-_VECTORS = frozenset({
-    "pos_enu_m",
-    "vel_enu_mps",
-    "ref_enu_m",
-    "err_enu_m",
-    "euler_rad",
-    "euler_cmd_rad",
-    "u2_nm",
-    "torque_flu_nm",
-    "d_hat_f_n",
-    "sigma1",
-    "sigma2",
-    "true_d_f_n",
-    "true_d_tau_nm",
-})  # fmt: skip
-
-
-@dataclass(frozen=True)
-class SimResult:
-    """A run: named arrays (one row per recorded tick, vectors as (N, 3)) and metadata.
-
-    Arrays: t_s, t_us, pos_enu_m, vel_enu_mps, ref_enu_m, err_enu_m, err_norm_m, euler_rad,
-    euler_cmd_rad, u1_n, u2_nm, torque_flu_nm, mass_hat_kg, d_hat_f_n, sigma1, sigma2, motor_cmd (N, n;
-    empty columns in paper mode), thrust_saturated, armed, true_mass_kg, true_d_f_n, true_d_tau_nm.
-    Metadata: scenario, controller, mode, seed, rates, status, saturation counts, wall time …
-    """
-
-    arrays: Mapping[str, np.ndarray]
-    metadata: Mapping[str, Any] = field(default_factory=dict)
-
-    def __getattr__(self, name: str) -> np.ndarray:
-        arrays = object.__getattribute__(self, "arrays")
-        if name in arrays:
-            return arrays[name]
-        raise AttributeError(name)
-
-    @property
-    def status(self) -> RunStatus:
-        return RunStatus(self.metadata["status"])
-
-    def save(self, path: str | os.PathLike[str]) -> Path:
-        """Write ``.npz`` (atomic; DESIGN.md §7) or ``.csv`` (vectors flattened as name_0, name_1, …)."""
-        path = Path(path)
-        if path.suffix == ".npz":
-            write_npz_atomic(path, dict(self.arrays), dict(self.metadata))
-        elif path.suffix == ".csv":
-            columns: list[str] = []
-            blocks: list[np.ndarray] = []
-            for name, arr in self.arrays.items():
-                if arr.ndim == 2:
-                    columns.extend(f"{name}_{i}" for i in range(arr.shape[1]))
-                    blocks.extend(arr[:, i] for i in range(arr.shape[1]))
-                else:
-                    columns.append(name)
-                    blocks.append(arr)
-            tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-            tmp.unlink(missing_ok=True)
-            meta = json.loads(json.dumps(dict(self.metadata)))
-            try:
-                with CsvRecordingWriter(tmp, columns, metadata=meta, flush_every=5000) as writer:
-                    for k in range(len(self.arrays["t_s"])):
-                        writer.write_row([b[k].item() for b in blocks])
-                os.replace(tmp, path)
-            except BaseException:
-                tmp.unlink(missing_ok=True)
-                raise
-            remove_stale_temporaries(path)
-        else:
-            raise ValueError(f"output must end in .npz or .csv, got '{path.name}'")
-        return path
-
-    @staticmethod
-    def load(path: str | os.PathLike[str]) -> SimResult:
-        path = Path(path)
-        if path.suffix == ".npz":
-            arrays, meta = read_npz(path)
-            return SimResult(arrays=arrays, metadata=meta)
-        rec = read_csv_recording(path)
-        cols = rec.data
-        arrays: dict[str, np.ndarray] = {}
-        for name in list(cols):
-            base, _, idx = name.rpartition("_")
-            if base and idx.isdigit() and f"{base}_0" in cols:
-                if base not in arrays:
-                    n = sum(
-                        1 for c in cols if c.rpartition("_")[0] == base and c.rpartition("_")[2].isdigit()
-                    )
-                    arrays[base] = np.column_stack([cols[f"{base}_{i}"] for i in range(n)])
-            else:
-                arrays[name] = cols[name]
-        return SimResult(arrays=arrays, metadata=dict(rec.metadata))
-
-
 # ------------------------------------------------------------------------------------- the loop
 
 
@@ -224,9 +116,7 @@ def run_setup(
     sc = setup.scenario
     mode = sc.mode
     if mode == "realistic" and link is None and trajectory is None and isinstance(controller, str):
-        # DESIGN.md §5: realistic runs pass through the same MAVLink encode/decode as SITL
-        from firmware_bridge.loopback import run_realistic
-
+        # docs/design.md §5: realistic runs pass through the same MAVLink encode/decode as SITL
         every = record_every if record_every is not None else 1
         return run_realistic(
             setup, controller=controller, state_source=state_source, duration_s=duration_s, record_every=every
@@ -319,7 +209,7 @@ def run_setup(
             arrays[name] = np.array(col, dtype=bool)
         else:
             arrays[name] = np.array(col, dtype=float).reshape(
-                (len(rows), 3) if name in _VECTORS else (len(rows),)
+                (len(rows), 3) if name in VECTOR_COLUMNS else (len(rows),)
             )
     ticks_done = k + 1 if n_ticks else 0
     metadata = {
@@ -409,7 +299,7 @@ def main(config: SimulateConfig) -> int:
         try:
             return _fly_and_save(config, guard)
         except Interrupted as stop:
-            # The run is incomplete: nothing is written (a run file appears only whole, DESIGN.md §7).
+            # The run is incomplete: nothing is written (a run file appears only whole, docs/design.md §7).
             where = f"; nothing written to {config.out}" if config.out else ""
             log.info("stopped by %s before the run completed%s", stop, where)
             return 0

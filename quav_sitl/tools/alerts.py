@@ -1,8 +1,9 @@
-"""`quav alerts`: print the predictor's alerts (and optionally its forecasts) as JSON lines (DESIGN.md §9).
+"""`quav alerts`: print the predictor's alerts (and optionally forecasts) as JSON lines (docs/design.md §9).
 
 It subscribes to ``quav/*/alerts`` (``quav/{V}/alerts`` with ``--vehicle V``), and with ``--forecasts``
 also to ``quav/*/forecast``, and writes each payload to stdout as one compact JSON object per line,
-flushed at once. A payload that is not a valid record of its key's schema (`quav_sitl.schema`: an alert on
+flushed at once. A payload that is not a valid record of its key's schema (`quav_sitl.contracts.schema`: an
+alert on
 ``alerts``, a forecast on ``forecast``, for the key's vehicle) is skipped, counted by kind, and the first
 of each kind is logged to stderr; the counts are logged at exit. It exits 0 on
 SIGINT/SIGTERM, after ``--max-messages N`` lines, or when nothing arrived for ``--idle-timeout S``.
@@ -20,9 +21,9 @@ from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any, TextIO
 
-from quav_sitl.config import InvalidValue
-from quav_sitl.options import build_config
-from quav_sitl.zenoh_io import ZenohOptions
+from quav_sitl.contracts.config import InvalidValue
+from quav_sitl.tools.options import build_config
+from quav_sitl.tools.zenoh_io import ZenohOptions
 
 __all__ = ["AlertsConfig", "add_arguments", "check_payload", "format_line", "main", "run"]
 
@@ -51,7 +52,7 @@ class AlertsConfig:
 
     def keys(self) -> list[str]:
         """The key expressions to subscribe to."""
-        from quav_sitl import zenoh_io
+        from quav_sitl.tools import zenoh_io
 
         if self.vehicle is None:
             keys = ["quav/*/alerts", "quav/*/forecast"]
@@ -73,7 +74,8 @@ def format_line(payload: bytes) -> str:
 
 def check_payload(key: str, payload: bytes) -> str:
     """The line to print for a sample on `key`; `schema.SchemaError` (with its `kind`) if it is invalid."""
-    from quav_sitl import schema, zenoh_io
+    from quav_sitl.contracts import schema
+    from quav_sitl.tools import zenoh_io
 
     expected = schema.Forecast if key.endswith("/forecast") else schema.Alert
     record = schema.decode(payload, expected)
@@ -86,8 +88,8 @@ def check_payload(key: str, payload: bytes) -> str:
 
 def main(config: AlertsConfig, *, stop: threading.Event | None = None, out: TextIO | None = None) -> int:
     """Print until SIGINT/SIGTERM, ``stop``, or a bound in the config."""
-    from quav_sitl import zenoh_io
-    from quav_sitl.process import EXIT_DEADLINE_S, setup_logging, stop_on_signals
+    from quav_sitl.tools import zenoh_io
+    from quav_sitl.tools.process import EXIT_DEADLINE_S, setup_logging, stop_on_signals
 
     out = sys.stdout if out is None else out
     log = setup_logging(config.log_level, name="quav.alerts")
@@ -162,6 +164,6 @@ def run(args: argparse.Namespace) -> int:
 if __name__ == "__main__":  # the same as `quav alerts`
     import sys
 
-    from quav_sitl.cli import main as quav
+    from quav_sitl.tools.cli import main as quav
 
     sys.exit(quav(["alerts", *sys.argv[1:]]))

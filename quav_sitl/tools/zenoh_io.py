@@ -1,4 +1,4 @@
-"""Zenoh sessions, publishers, subscribers and key names for the QUAV stack (DESIGN.md §6).
+"""Zenoh sessions, publishers, subscribers and key names for the QUAV stack (docs/design.md §6).
 
 Every process talks to a zenoh router as a client. zenoh 1.x cannot open a client session before it
 reaches a router: `zenoh.open` either fails at once (`connect/timeout_ms: 0`) or blocks in its own retry
@@ -71,7 +71,8 @@ _abandoned_closes = 0  # sessions whose close was left running in its thread (se
 
 def close_abandoned() -> bool:
     """Whether a session's close was left running: the interpreter's own shutdown could then block on
-    zenoh for many seconds, so a process about to exit should leave with `os._exit` (`quav_sitl.cli`)."""
+    zenoh for many seconds, so a process about to exit should leave with `os._exit`
+    (`quav_sitl.tools.cli`)."""
     return _abandoned_closes > 0
 
 

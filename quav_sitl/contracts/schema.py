@@ -1,4 +1,4 @@
-"""The zenoh payload schema (DESIGN.md §6): typed records, their JSON encoding and validation.
+"""The zenoh payload schema (docs/design.md §6): typed records, their JSON encoding and validation.
 
 Every payload is a UTF-8 JSON object with a ``schema`` field naming its record type and version::
 
@@ -24,7 +24,7 @@ Wire rules:
   ("add fields freely"); they are not kept on the record and not re-encoded. Renaming or removing a
   field, or changing its meaning, takes a new schema version.
 
-Recordings (DESIGN.md §7) use `columns`, `column_kinds`, `flatten` and `unflatten`: one column per
+Recordings (docs/design.md §7) use `columns`, `column_kinds`, `flatten` and `unflatten`: one column per
 scalar field, vectors flattened to ``name_0, name_1, ...``. A record type has a fixed set of columns:
 fixed-length vectors give one column per element, and a null vector gives empty cells (None). The
 variable-length fields have a fixed recording width, padded with None when shorter: ``motor_cmd`` 4
@@ -529,7 +529,7 @@ def decode(data: bytes | bytearray | memoryview | str, expected: type[Record] | 
 
 
 # ---------------------------------------------------------------------------------------------------------
-# Recording columns (DESIGN.md §7).
+# Recording columns (docs/design.md §7).
 
 
 def _record_class(cls: type[Record]) -> type[Record]:

@@ -1,4 +1,4 @@
-"""Recordings and run files (DESIGN.md §7): append-only CSV recordings, atomic NPZ run files.
+"""Recordings and run files (docs/design.md §7): append-only CSV recordings, atomic NPZ run files.
 
 A CSV recording (format ``quav.recording/1``) is UTF-8 text with ``\\n`` line endings::
 
@@ -22,7 +22,8 @@ A CSV recording (format ``quav.recording/1``) is UTF-8 text with ``\\n`` line en
   recording with the same columns and metadata (first dropping a partial last row left by a killed
   writer: readers ignore it anyway, and appending after it would corrupt the next row).
 
-Readers type columns from `quav_sitl.schema` (telemetry, truth, forecast and alert columns, truth also
+Readers type columns from `quav_sitl.contracts.schema` (telemetry, truth, forecast and alert columns, truth
+also
 with the ``true_`` prefix): numbers as float64 (an empty cell is NaN), strings as numpy ``str`` arrays,
 integers and booleans as int64 -- or as float64 with NaN when the column has an empty cell (a joined file's
 truth-only rows have no ``seq``). Other columns are float64 when every cell is a number or empty, else
@@ -54,7 +55,7 @@ from typing import Any, Self
 
 import numpy as np
 
-from quav_sitl import schema
+from quav_sitl.contracts import schema
 
 __all__ = [
     "FORMAT",
@@ -165,7 +166,8 @@ class CsvRecordingWriter:
             raise ValueError(f"{self._path}: cannot append: the file's columns differ from the writer's")
         if parsed.metadata != metadata:
             keys = sorted(
-                key for key in parsed.metadata.keys() | metadata.keys()
+                key
+                for key in parsed.metadata.keys() | metadata.keys()
                 if parsed.metadata.get(key, ...) != metadata.get(key, ...)
             )
             raise ValueError(f"{self._path}: cannot append: metadata differs in {', '.join(keys)}")

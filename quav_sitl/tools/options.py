@@ -1,6 +1,6 @@
 """The options every process shares, and how a process's config is assembled from them.
 
-A process's config is a frozen dataclass (see `quav_sitl.config`). It is built, in order of rising
+A process's config is a frozen dataclass (see `quav_sitl.contracts.config`). It is built, in order of rising
 precedence, from the dataclass defaults, ``--config FILE.toml`` (a TOML file whose keys are the
 dataclass's fields, with a ``[zenoh]`` table), the command-line flags the user actually gave, and
 ``--set key=value`` (a dotted key into the same table). Keys of ``--set`` that name no field of a
@@ -15,14 +15,14 @@ import dataclasses
 from pathlib import Path
 from typing import Any, Literal, TypeVar
 
-from quav_sitl.config import from_mapping, merge, overrides_to_mapping, read_toml
-from quav_sitl.frames import ZURICH, GeoPoint, enu_to_geodetic
+from quav_sitl.contracts.config import from_mapping, merge, overrides_to_mapping, read_toml
+from quav_sitl.contracts.frames import ZURICH, GeoPoint, enu_to_geodetic
 
 T = TypeVar("T")
 
 LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
 
-# Vehicle numbering (DESIGN.md §2): instance i is vehicle (MAVLink sysid) i + 1; its plant listens on
+# Vehicle numbering (docs/design.md §2): instance i is vehicle (MAVLink sysid) i + 1; its plant listens on
 # TCP 4560 + i; ground stations get UDP 14550 (all vehicles) and 14540 + i.
 PLANT_BASE_PORT = 4560
 GCS_PORT = 14550

@@ -1,4 +1,4 @@
-"""PX4's simulator protocol as bytes: the MAVLink 2 messages between plant and controller (DESIGN.md §5).
+"""PX4's simulator protocol as bytes: the MAVLink 2 messages between plant and controller (docs/design.md §5).
 
 Plant → controller: HIL_SENSOR (#107, FRD, every tick), HIL_GPS (#113), HIL_STATE_QUATERNION (#115,
 truth, NED/FRD), ODOMETRY (#331, float truth, on request), NAMED_VALUE_INT ``RUN_ID``, COMMAND_ACK.
@@ -8,10 +8,10 @@ Everything goes through pymavlink's generated classes (never hand-packed): their
 extras and constructors. Only the MAVLink 2 framing of the hot messages is done here, for speed, and
 tests hold it bit for bit to pymavlink's own (`_frame`, `Parser`). The same `encode_*` and `Parser`
 serve the TCP link and the in-process loopback link, so both deliver the same float32-rounded values
-to the controller (DESIGN.md §5: an in-process run equals a SITL run bit for bit).
+to the controller (docs/design.md §5: an in-process run equals a SITL run bit for bit).
 
 Frames: the plant's samples arrive in FRD/NED already (`ImuSample`, `GpsSample`); truth is converted from
-ENU/FLU here with `quav_sitl.frames`, the one conversions module.
+ENU/FLU here with `quav_sitl.contracts.frames`, the one conversions module.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from typing import Any
 from fastcrc.crc16 import mcrf4xx as _mcrf4xx
 from pymavlink.dialects.v20 import common as mavlink
 
-from quav_sitl import frames
+from quav_sitl.contracts import frames
 from quav_sitl.physics.plant import Truth
 from quav_sitl.physics.sensors import GpsSample, ImuSample
 

@@ -1,13 +1,13 @@
 """The one conversions module: world and body frames, quaternions, Euler angles, geodetic points.
 
-Conventions (DESIGN.md §2):
+Conventions (docs/design.md §2):
 
 - numerical code: world ENU (z up), body FLU; MAVLink: world NED, body FRD. Convert only at the
   MAVLink boundary, with these functions.
 - quaternions are ``(w, x, y, z)`` tuples (``q_wxyz``), Hamilton product, and rotate body vectors into
   the world: v_world = q ⊗ v_body ⊗ q*. The rotation matrix of ``q`` is R with v_world = R·v_body.
 - Euler angles are ZYX (roll φ, pitch θ, yaw ψ): R = Rz(ψ)·Ry(θ)·Rx(φ), the matrix of eq. 36 (eq. 3
-  with its R(2,2) typo fixed: DESIGN.md §3 item 1).
+  with its R(2,2) typo fixed: docs/design.md §3 item 1).
 - geodetic points: latitude/longitude in degrees, altitude in metres above mean sea level; local
   positions are ENU metres from a home point on a locally flat Earth (equirectangular, R = 6 371 km),
   accurate to centimetres within a few kilometres of home.

@@ -1,4 +1,4 @@
-"""The paper's Euler–Lagrange attitude model (eqs. 2, 4–7) with the errata of DESIGN.md §3 items 2–3.
+"""The paper's Euler–Lagrange attitude model (eqs. 2, 4–7) with the errata of docs/design.md §3 items 2–3.
 
 Θ = (φ, θ, ψ) are ZYX Euler angles, ω the body rates (FLU), I = diag(Ixx, Iyy, Izz) a diagonal inertia.
 
@@ -90,7 +90,7 @@ def inertia_partials(euler_rad: Vec3Like, inertia_kg_m2: Vec3Like) -> np.ndarray
 
 
 def coriolis(euler_rad: Vec3Like, euler_rate_rad_s: Vec3Like, inertia_kg_m2: Vec3Like) -> np.ndarray:
-    """C(Θ, Θ̇) from Christoffel symbols of J (DESIGN.md §3 item 3; the C of eqs. 5–6)."""
+    """C(Θ, Θ̇) from Christoffel symbols of J (docs/design.md §3 item 3; the C of eqs. 5–6)."""
     d = inertia_partials(euler_rad, inertia_kg_m2)  # d[k, i, j] = ∂J_ij/∂Θ_k
     rate = np.asarray(euler_rate_rad_s, dtype=float)
     # Γ[i, j, k] = ½(∂_k J_ij + ∂_j J_ik − ∂_i J_jk)
@@ -151,7 +151,7 @@ def euler_accel(
 
 
 def u2_from_body_torque(euler_rad: Vec3Like, torque_body_nm: Vec3Like) -> np.ndarray:
-    """U2 = Wᵀ·τ_body (DESIGN.md §3 item 2)."""
+    """U2 = Wᵀ·τ_body (docs/design.md §3 item 2)."""
     return w_matrix(euler_rad).T @ np.asarray(torque_body_nm, dtype=float)
 
 

@@ -1,12 +1,13 @@
 """`quav paper --out DIR`: the paper's closed-loop figures (Figs. 7–16) and the metrics tables.
 
-Flies each scenario with each controller in process (`firmware_bridge.simulate`), then writes:
+Flies each scenario with each controller in process (`firmware_bridge.harness.simulate`), then writes:
 
 - for each paper case (``paper-time-varying``: Figs. 7–12; ``paper-constant``: Figs. 13–16) six PNGs:
   ``<scenario>_track3d.png`` (3-D track), ``_position_error.png`` (e_x, e_y, e_z, and ‖e‖ of every
   controller), ``_attitude.png`` (φ, θ, ψ and their commands), ``_control.png`` (U1 and U2),
-  ``_mass.png`` (m and m̂), ``_disturbance.png`` (d_F and d̂_F; DESIGN.md §3 item 15);
-- ``metrics.json`` and ``metrics.md``: one row per (scenario, controller), see `firmware_bridge.metrics`,
+  ``_mass.png`` (m and m̂), ``_disturbance.png`` (d_F and d̂_F; docs/design.md §3 item 15);
+- ``metrics.json`` and ``metrics.md``: one row per (scenario, controller), see
+`firmware_bridge.harness.metrics`,
   including the infeasible 45 N case (reported, never a crash) and the realistic ``sitl-*`` scenarios.
 """
 
@@ -25,12 +26,12 @@ from typing import Any
 import numpy as np
 
 from firmware_bridge.control import ControllerSpecError
-from firmware_bridge.metrics import markdown_table, tracking_metrics
-from firmware_bridge.simulate import SimResult, simulate
-from quav_sitl.config import ConfigError
-from quav_sitl.options import build_config
+from firmware_bridge.harness.metrics import markdown_table, tracking_metrics
+from firmware_bridge.harness.simulate import SimResult, simulate
+from quav_sitl.contracts.config import ConfigError
+from quav_sitl.tools.options import build_config
 
-log = logging.getLogger("firmware_bridge.paper")
+log = logging.getLogger("firmware_bridge.harness.paper")
 
 PAPER_CASES = ("paper-time-varying", "paper-constant")
 DEFAULT_SCENARIOS = (

@@ -1,4 +1,4 @@
-"""`quav record`: live zenoh telemetry and truth to CSV recordings (DESIGN.md §7).
+"""`quav record`: live zenoh telemetry and truth to CSV recordings (docs/design.md §7).
 
 One file per vehicle and run, ``<out_dir>/v<vehicle>-run<run_id>.csv``, in the shared column schema:
 the telemetry columns, then the truth columns prefixed ``true_`` (the join keys vehicle, run_id,
@@ -57,11 +57,11 @@ from functools import partial
 from pathlib import Path
 from typing import Any
 
-from quav_sitl import schema
-from quav_sitl.config import InvalidValue
-from quav_sitl.options import build_config
-from quav_sitl.recording import CsvRecordingWriter
-from quav_sitl.zenoh_io import ZenohOptions
+from quav_sitl.contracts import schema
+from quav_sitl.contracts.config import InvalidValue
+from quav_sitl.contracts.recording import CsvRecordingWriter
+from quav_sitl.tools.options import build_config
+from quav_sitl.tools.zenoh_io import ZenohOptions
 
 _JOIN_KEYS = ("vehicle", "run_id", "t_s", "t_us")
 _TRUTH_COLUMNS = schema.columns(schema.Truth, prefix="true_")
@@ -372,7 +372,7 @@ def decode_sample(key: str, payload: bytes) -> schema.Telemetry | schema.Truth:
     """The record of a sample on ``quav/{v}/telemetry`` or ``quav/{v}/truth``: that key's schema, for
     that vehicle, and one the recording columns can hold; raises `schema.SchemaError` (whose `kind`
     counts it) otherwise."""
-    from quav_sitl import zenoh_io
+    from quav_sitl.tools import zenoh_io
 
     expected = schema.Truth if key.endswith("/truth") else schema.Telemetry
     record = schema.decode(payload, expected)
@@ -389,8 +389,8 @@ def decode_sample(key: str, payload: bytes) -> schema.Telemetry | schema.Truth:
 
 def main(config: RecordConfig, *, stop: Any = None) -> int:
     """Record until SIGINT/SIGTERM, ``stop`` (a threading.Event) or one of the config's bounds."""
-    from quav_sitl import zenoh_io
-    from quav_sitl.process import setup_logging, stop_on_signals
+    from quav_sitl.tools import zenoh_io
+    from quav_sitl.tools.process import setup_logging, stop_on_signals
 
     log = setup_logging(config.log_level, name="quav.record")
     joiner = RecordingJoiner(

@@ -1,4 +1,4 @@
-"""The ``quav`` command: one dispatcher for every process and tool of the stack (DESIGN.md §9).
+"""The ``quav`` command: one dispatcher for every process and tool of the stack (docs/design.md §9).
 
 Each subcommand lives in its own module, imported only when that subcommand runs (so ``quav --help``
 and ``quav router`` never import torch). A module that implements a subcommand exposes
@@ -21,8 +21,8 @@ from dataclasses import dataclass
 from typing import Literal
 
 from quav_sitl import __version__
-from quav_sitl.config import ConfigError
-from quav_sitl.options import add_common_arguments
+from quav_sitl.contracts.config import ConfigError
+from quav_sitl.tools.options import add_common_arguments
 
 
 @dataclass(frozen=True)
@@ -43,7 +43,7 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         "run the whole stack: router, plants, controllers, predictor",
         "Start `quav router`, a plant and a controller per vehicle and one predictor as processes, wait "
         "until each is ready, print the ground-station URLs, and stop them all on Ctrl-C.",
-        "quav_sitl.up",
+        "quav_sitl.tools.up",
         9,
     ),
     Subcommand(
@@ -51,7 +51,7 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         "a local zenoh router (tcp/127.0.0.1:7447)",
         "Run a zenoh router that the stack's processes connect to as clients. Listens on "
         "tcp/127.0.0.1:7447 unless --zenoh-listen says otherwise. Ctrl-C stops it (exit 0).",
-        "quav_sitl.router",
+        "quav_sitl.tools.router",
         2,
         instance=False,
         duration=False,
@@ -63,7 +63,7 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         "Simulate one vehicle and serve it as PX4's simulator_mavlink expects: a TCP server on 4560+i "
         "sending HIL_SENSOR, HIL_GPS and HIL_STATE_QUATERNION, stepping in lockstep on "
         "HIL_ACTUATOR_CONTROLS. Truth is published on quav/{v}/truth.",
-        "quav_sitl.sitl.server",
+        "quav_sitl.lockstep.server",
         5,
     ),
     Subcommand(
@@ -90,7 +90,7 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         "Fly a scenario in process (no sockets) and write the run as .npz or .csv. Paper mode hands the "
         "exact state to the controller at 4 kHz; realistic mode passes every message through the same "
         "MAVLink encoding as SITL.",
-        "firmware_bridge.simulate",
+        "firmware_bridge.harness.simulate",
         4,
         zenoh=False,
     ),
@@ -98,7 +98,7 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         "paper",
         "reproduce the paper's figures and metric tables",
         "Fly the paper's scenarios with SMC, PID and SE(3) and write Figs. 7-16 and metric tables.",
-        "firmware_bridge.paper",
+        "firmware_bridge.harness.paper",
         4,
         zenoh=False,
     ),
@@ -106,7 +106,7 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         "dataset",
         "recordings for training from in-process flights",
         "Fly scenarios (with randomised variants) in process and write 50 Hz recordings for training.",
-        "firmware_bridge.dataset",
+        "firmware_bridge.harness.dataset",
         7,
         zenoh=False,
     ),
@@ -115,7 +115,7 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         "record live zenoh telemetry and truth to CSV",
         "Subscribe to quav/*/telemetry and quav/*/truth and write one CSV recording per vehicle and run, "
         "flushed as it goes (readable after a crash up to the last flush).",
-        "quav_sitl.record",
+        "quav_sitl.tools.recorder",
         2,
         instance=False,
     ),
@@ -134,7 +134,7 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         "alerts",
         "print prediction alerts (and forecasts) as JSON lines",
         "Subscribe to quav/*/alerts (optionally quav/*/forecast) and print one JSON object per line.",
-        "quav_sitl.alerts_cli",
+        "quav_sitl.tools.alerts",
         8,
         instance=False,
         duration=False,
@@ -190,8 +190,8 @@ def main(argv: Sequence[str] | None = None, *, process: bool | None = None) -> i
 
 def _exit_if_zenoh_stuck(code: int) -> None:
     """A zenoh session whose close was left running could hold the interpreter's shutdown for many
-    seconds (past the 2 s a process has to stop, DESIGN.md §9): flush and leave at once instead."""
-    zenoh_io = sys.modules.get("quav_sitl.zenoh_io")  # never imported: no session was ever opened
+    seconds (past the 2 s a process has to stop, docs/design.md §9): flush and leave at once instead."""
+    zenoh_io = sys.modules.get("quav_sitl.tools.zenoh_io")  # never imported: no session was ever opened
     if zenoh_io is not None and zenoh_io.close_abandoned():
         logging.shutdown()
         sys.stdout.flush()

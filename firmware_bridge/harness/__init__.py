@@ -1,0 +1,1 @@
+"""In-process harnesses: `quav simulate`, `quav paper`, `quav dataset`, and their metrics."""

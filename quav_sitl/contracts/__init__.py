@@ -1,0 +1,1 @@
+"""The contracts every process shares: telemetry schema, parameters and scenarios, recordings, frames."""

@@ -1,1 +1,0 @@
-"""The plant's side of PX4's simulator protocol: the MAVLink codec and the lockstep TCP endpoint."""
