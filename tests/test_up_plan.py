@@ -1,0 +1,119 @@
+"""`quav up`'s plan (quav_sitl.tools.up_plan): what it starts, as a pure function of its config."""
+
+from __future__ import annotations
+
+import sys
+
+import pytest
+
+from quav_sitl.tools import cli, up
+from quav_sitl.tools.options import build_config
+from quav_sitl.tools.up_plan import CHILD_KINDS, START_ORDER, ChildSpec, Readiness, plan
+
+CLI = [sys.executable, "-m", "quav_sitl.tools.cli"]
+
+
+def _plan(argv: list[str]) -> dict[str, ChildSpec]:
+    config = build_config(up.UpConfig, cli.subcommand_parser("up").parse_args(argv))
+    return {spec.name: spec for spec in plan(config)}
+
+
+def _values(argv: tuple[str, ...], flag: str) -> list[str]:
+    """Every value given to ``flag`` in ``argv``."""
+    return [argv[k + 1] for k, a in enumerate(argv) if a == flag]
+
+
+def test_two_vehicles_without_a_predictor_on_custom_ports() -> None:
+    endpoint = "tcp/127.0.0.1:17010"
+    specs = _plan(["--vehicles", "2", "--instance", "3", "--no-predictor", "--zenoh-listen", endpoint,
+                   "--gcs", "udpout:10.0.0.5:14555", "--speed", "2", "--duration", "5"])  # fmt: skip
+    assert list(specs) == ["router", "plant-4", "plant-5", "controller-4", "controller-5"]
+    assert [s.kind for s in specs.values()] == ["router", "plant", "plant", "controller", "controller"]
+
+    router = specs["router"]
+    assert router.argv == (*CLI, "router", "--zenoh-listen", endpoint, "--log-level", "INFO")
+    assert router.readiness == Readiness(port=("127.0.0.1", 17010))  # its TCP port accepts connections
+
+    for instance, name in ((3, "plant-4"), (4, "plant-5")):
+        argv = specs[name].argv
+        assert argv[:4] == (*CLI, "plant")
+        assert _values(argv, "--instance") == [str(instance)]  # TCP 4560 + instance
+        assert _values(argv, "--speed") == ["2.0"] and _values(argv, "--duration") == ["5.0"]
+        assert _values(argv, "--zenoh-connect") == [endpoint]
+        assert specs[name].readiness == Readiness(line="plant listening on tcp")
+
+    for instance, sysid in ((3, 4), (4, 5)):
+        spec = specs[f"controller-{sysid}"]
+        assert spec.argv[:4] == (*CLI, "controller")
+        assert _values(spec.argv, "--instance") == [str(instance)]
+        # the shared ground station, then its own 14540 + i
+        assert _values(spec.argv, "--gcs") == [
+            "udpout:10.0.0.5:14555",
+            f"udpout:127.0.0.1:{14540 + instance}",
+        ]
+        assert _values(spec.argv, "--zenoh-connect") == [endpoint]
+        # ready once connected to its plant and its liveliness token (sysid) is seen on zenoh
+        assert spec.readiness == Readiness(
+            line="connected to the plant", token=f"quav/{sysid}/alive/controller"
+        )
+
+    assert all(s.env == {} for s in specs.values())  # the children inherit our environment
+
+
+def test_the_default_stack() -> None:
+    specs = _plan([])
+    assert list(specs) == ["router", "plant-1", "controller-1", "predictor"]
+    assert specs["router"].readiness.port == ("127.0.0.1", 7447)
+    assert _values(specs["controller-1"].argv, "--gcs") == [
+        "udpout:127.0.0.1:14550",
+        "udpout:127.0.0.1:14540",
+    ]
+    assert _values(specs["controller-1"].argv, "--state-source") == ["estimate"]
+    assert _values(specs["plant-1"].argv, "--speed") == ["max"]
+    assert "--duration" not in specs["plant-1"].argv
+    predictor = specs["predictor"]
+    assert predictor.argv == (
+        *CLI,
+        "predictor",
+        "--zenoh-connect",
+        "tcp/127.0.0.1:7447",
+        "--log-level",
+        "INFO",
+    )
+    assert predictor.readiness == Readiness(line="serving")
+
+
+def test_no_router_no_gcs_a_model_and_truth() -> None:
+    specs = _plan(["--no-router", "--zenoh-connect", "tcp/10.0.0.1:7447", "--no-gcs", "--model", "m",
+                   "--state-source", "truth", "--log-level", "DEBUG"])  # fmt: skip
+    assert list(specs) == ["plant-1", "controller-1", "predictor"]
+    controller = specs["controller-1"].argv
+    assert "--no-gcs" in controller and "--gcs" not in controller
+    assert _values(controller, "--state-source") == ["truth"]
+    assert _values(specs["predictor"].argv, "--model") == ["m"]
+    for spec in specs.values():
+        assert _values(spec.argv, "--zenoh-connect") == ["tcp/10.0.0.1:7447"]
+        assert _values(spec.argv, "--log-level") == ["DEBUG"]
+
+
+def test_an_ipv6_router_endpoint_is_awaited_on_its_address() -> None:
+    specs = _plan(["--zenoh-listen", "tcp/[::1]:17011", "--no-predictor"])
+    assert specs["router"].readiness == Readiness(port=("::1", 17011))
+    assert _values(specs["plant-1"].argv, "--zenoh-connect") == ["tcp/[::1]:17011"]
+
+
+def test_the_plan_is_pure_and_the_start_order_covers_every_kind() -> None:
+    config = build_config(up.UpConfig, cli.subcommand_parser("up").parse_args(["--vehicles", "3"]))
+    first, second = plan(config), plan(config)
+    assert first == second and len(set(first)) == 8  # the same specs each time, frozen (hashable)
+    with pytest.raises(AttributeError):
+        first[0].argv = ()  # type: ignore[misc]
+    assert sorted(START_ORDER) == sorted(CHILD_KINDS)
+    # the router first, the predictor before the plants (it sees each flight from its start), the
+    # controllers last (at --speed max a run starts as soon as its controller connects)
+    assert START_ORDER == ("router", "predictor", "plant", "controller")
+    # `up.plan` makes the supervisor's children of the same specs
+    children = up.plan(config)
+    assert [(c.name, c.kind, tuple(c.argv), c.ready_line, c.ready_port, c.ready_token) for c in children] == [
+        (s.name, s.kind, s.argv, s.readiness.line, s.readiness.port, s.readiness.token) for s in first
+    ]
