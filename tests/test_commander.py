@@ -129,9 +129,14 @@ def test_return_to_launch_climbs_flies_home_and_lands() -> None:
     assert mode == cm.MODE_OFFBOARD and math.dist(away, (6.0, -3.0, 2.0)) < 0.3
     climbed = max(s[1][2] for s in flight.samples if s[0] > 16)
     assert abs(climbed - settings.rtl_return_alt_m) < 0.3
-    _, home, mode, armed, landed = flight.samples[-1]
+    _, end, mode, armed, landed = flight.samples[-1]
     assert mode == cm.MODE_RTL and not armed and landed == cm.LandedState.ON_GROUND
-    assert math.hypot(home[0], home[1]) < 0.3
+    # RTL flies to the home taken at arming: the estimate at 0.2 s, one GPS fix (σ 0.3 m an axis) from
+    # the true origin (0.30 m for seed 1). It lands within the estimator's accuracy in flight (≈ 0.1 m)
+    # and the touchdown's drift of that home: 0.02-0.4 m over seeds 1-20, 0.08 m for seed 1.
+    hx, hy, _ = flight.firmware.commander.home_enu_m
+    assert math.hypot(hx, hy) < 0.5
+    assert math.hypot(end[0] - hx, end[1] - hy) < 0.5
 
 
 def test_offboard_follows_setpoints_within_the_speed_limit_and_holds_when_they_stop() -> None:

@@ -75,6 +75,16 @@ def test_paper_vehicle_is_the_plus_frame_of_eq_11() -> None:
     assert vehicle.inertia_kg_m2 == (0.0038, 0.0038, 0.008)
 
 
+@pytest.mark.parametrize("name", params.shipped("vehicles"))
+def test_allocation_inverse_is_the_pseudo_inverse_in_scalar_python(name: str) -> None:
+    vehicle = params.load_vehicle(name)
+    a = vehicle.allocation_matrix()
+    inverse = np.array(vehicle.allocation_inverse())
+    np.testing.assert_allclose(inverse, np.linalg.pinv(a), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(a @ inverse, np.eye(4), atol=1e-12)
+    assert all(type(v) is float for row in vehicle.allocation_inverse() for v in row)
+
+
 def test_paper_vehicle_motor_constants_are_within_design_bounds() -> None:
     vehicle = params.load_vehicle("paper-plus")
     motor = vehicle.motor

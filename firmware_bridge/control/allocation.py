@@ -19,8 +19,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
-
 from firmware_bridge.control.protocol import Vec3
 from quav_sitl.contracts.params import Vehicle
 
@@ -60,12 +58,12 @@ class Allocator:
         self.vehicle = vehicle
         a = vehicle.allocation_matrix()
         self.matrix = a
-        pinv = np.linalg.pinv(a)
+        pinv = vehicle.allocation_inverse()  # not np.linalg.pinv: its last bits depend on the CPU
         self.n = a.shape[1]
-        self.m_t = [float(v) for v in pinv[:, 0]]
-        self.m_x = [float(v) for v in pinv[:, 1]]
-        self.m_y = [float(v) for v in pinv[:, 2]]
-        self.m_z = [float(v) for v in pinv[:, 3]]
+        self.m_t = [row[0] for row in pinv]
+        self.m_x = [row[1] for row in pinv]
+        self.m_y = [row[2] for row in pinv]
+        self.m_z = [row[3] for row in pinv]
         self.rows = [[float(v) for v in row] for row in a]
         motor = vehicle.motor
         self.b = motor.thrust_coeff_n_per_rad2_s2

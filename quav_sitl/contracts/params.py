@@ -173,6 +173,39 @@ class Vehicle:
         ]
         return np.array(columns, dtype=float).T
 
+    def allocation_inverse(self) -> tuple[tuple[float, float, float, float], ...]:
+        """The n×4 least-norm (Moore–Penrose) inverse of `allocation_matrix`, row i for rotor i.
+
+        A⁺ = Aᵀ(AAᵀ)⁻¹ (A has full row rank, checked above), in scalar Python: the same bits on every
+        CPU. LAPACK's pinv is not: OpenBLAS picks its kernels by CPU, so an AVX-512 machine and an AVX2
+        one get inverses that differ in the last bits, and a closed-loop flight from them lands tens of
+        centimetres apart (the "bit for bit" of a run would hold only per CPU model).
+        """
+        kappa = self.motor.yaw_coeff_m
+        cols = [(1.0, r.position_m[1], -r.position_m[0], r.yaw_sign * kappa) for r in self.rotors]
+        # [AAᵀ | I] → [I | (AAᵀ)⁻¹] by Gauss–Jordan with partial pivoting
+        m = [[math.fsum(c[i] * c[j] for c in cols) for j in range(4)] + [float(i == j) for j in range(4)]
+             for i in range(4)]  # fmt: skip
+        for k in range(4):
+            p = max(range(k, 4), key=lambda r: abs(m[r][k]))
+            m[k], m[p] = m[p], m[k]
+            pivot = m[k][k]
+            m[k] = [v / pivot for v in m[k]]
+            for r in range(4):
+                f = m[r][k]
+                if r != k and f != 0.0:
+                    m[r] = [a - f * b for a, b in zip(m[r], m[k], strict=True)]
+        inv = [row[4:] for row in m]
+        return tuple(
+            (
+                math.fsum(c[j] * inv[j][0] for j in range(4)),
+                math.fsum(c[j] * inv[j][1] for j in range(4)),
+                math.fsum(c[j] * inv[j][2] for j in range(4)),
+                math.fsum(c[j] * inv[j][3] for j in range(4)),
+            )
+            for c in cols
+        )
+
 
 # --------------------------------------------------------------------------------------------- gains
 

@@ -6,8 +6,6 @@ import math
 from dataclasses import dataclass
 from typing import Literal, NamedTuple
 
-import numpy as np
-
 from quav_sitl.contracts.frames import euler_to_quat
 from quav_sitl.contracts.params import GustDisturbance, Scenario, Setup, Vehicle
 from quav_sitl.physics.disturbances import Profile, make_profile
@@ -166,9 +164,10 @@ def steady_voltage(model: PlantModel | Vehicle, speed_rad_s: float) -> float:
 
 def rotor_thrusts_for_wrench(vehicle: Vehicle, thrust_n: float, torque_body_nm: Vec3) -> tuple[float, ...]:
     """Rotor thrusts F_i giving [U1, τ] (the least-norm inverse of the allocation; eqs. 10–11)."""
-    alloc = vehicle.allocation_matrix()
-    forces = np.linalg.pinv(alloc) @ np.array([thrust_n, *torque_body_nm])
-    return tuple(float(f) for f in forces)
+    w = (thrust_n, *torque_body_nm)
+    return tuple(
+        math.fsum(a * b for a, b in zip(row, w, strict=True)) for row in vehicle.allocation_inverse()
+    )
 
 
 def rotor_command_for_wrench(vehicle: Vehicle, thrust_n: float, torque_body_nm: Vec3) -> RotorCommand:
