@@ -46,6 +46,11 @@ JOIN_HOLD_S = 0.1
 JOIN_MEASURE_S = 0.04  # the hold's last part, once the rotors have settled, is what is averaged
 
 
+_TICK_MESSAGES = frozenset(
+    {codec.MSG_HIL_SENSOR, codec.MSG_HIL_GPS, codec.MSG_ODOMETRY, codec.MSG_HIL_STATE_QUATERNION}
+)
+
+
 class FlightSoftware:
     """One vehicle's firmware: estimator or truth, reference, controller, allocation, arming."""
 
@@ -105,7 +110,11 @@ class FlightSoftware:
         self._run_announced = False
         self._truth_after_sensor = False
         self._deferred_sensor: Any = None
-        self._last_sensor_us = -1
+        self._last_sensor_us = -1  # wire time
+        # docs/design.md §5: the wire time of the flight's t = 0 (RUN_T0; 0 for a simulator without it),
+        # and whether the plant holds the vehicle (HOLD .. RUN_T0: held ticks are answered, not flown)
+        self.t0_us = 0
+        self.plant_holding = False
 
     # ------------------------------------------------------------------ flight state (the commander's)
 
@@ -146,12 +155,15 @@ class FlightSoftware:
         self._run_announced = False
         self._truth_after_sensor = False
         self._deferred_sensor = None
+        self.plant_holding = False
         self._tick_messages.clear()  # a half tick from the last connection is not this one's
         return self.hello()
 
     def handle(self, msg: Any) -> bytes:
         """One message from the simulator; the bytes to send back (an actuator message, or nothing)."""
         msg_id = msg.get_msgId()
+        if self.plant_holding and msg_id in _TICK_MESSAGES:
+            return self._on_held(msg)
         if msg_id == codec.MSG_HIL_SENSOR:
             if self._truth_after_sensor:
                 self._deferred_sensor = msg  # answered when this tick's truth comes
@@ -166,19 +178,42 @@ class FlightSoftware:
             if msg_id != codec.MSG_HIL_GPS and self.state_source == "truth":
                 out += self._truth_order(msg)
             return out
-        elif msg_id == mavlink.MAVLINK_MSG_ID_NAMED_VALUE_INT and msg.name == codec.RUN_ID_NAME:
-            self.run_id = msg.value
-            self._run_announced = True
+        elif msg_id == mavlink.MAVLINK_MSG_ID_NAMED_VALUE_INT:
+            self._on_named_value(msg)
         elif msg_id != mavlink.MAVLINK_MSG_ID_COMMAND_ACK:
             self.counters["ignored_messages"] += 1
         return b""
+
+    def _on_named_value(self, msg: Any) -> None:
+        if msg.name == codec.RUN_ID_NAME:
+            self.run_id = msg.value
+            self._run_announced = True
+        elif msg.name == codec.HOLD_NAME:
+            self.plant_holding = True
+            self._tick_messages.clear()
+        elif msg.name == codec.RUN_T0_NAME:
+            self.plant_holding = False
+            self.t0_us = codec.decode_run_t0(msg)
+        else:
+            self.counters["ignored_messages"] += 1
+
+    def _on_held(self, msg: Any) -> bytes:
+        """A held tick (the plant holds the vehicle until the first answer): answered at once, motors
+        off, and nothing of it reaches the estimator, so the flight does not depend on the hold's length."""
+        self.counters["held_ticks_seen"] += msg.get_msgId() == codec.MSG_HIL_SENSOR
+        if msg.get_msgId() != codec.MSG_HIL_SENSOR:
+            return b""
+        return codec.encode_actuators(self.mav, msg.time_usec, (0.0,) * self.n_motors, armed=False)
 
     # ------------------------------------------------------------------ the tick
 
     def _on_sensor(self, msg: Any) -> bytes:
         imu = imu_input_from_message(msg)
+        wire_us = imu.time_usec
+        self._last_sensor_us = wire_us
+        if self.t0_us:
+            imu = imu._replace(time_usec=wire_us - self.t0_us)  # the flight's time from here on
         t_us = imu.time_usec
-        self._last_sensor_us = t_us
         fields = msg.fields_updated
         reset = bool(fields & codec.FIELDS_RESET)
         seen = self.sensor_us
@@ -204,7 +239,7 @@ class FlightSoftware:
             self._join_pending = True
         if self._join_pending:
             if not self.estimator.initialised or self._holding(imu):
-                return self._await_estimator(imu)
+                return self._await_estimator(imu, wire_us)
             self._join_pending = False
             self._join_in_flight(est)
         cmdr = self.commander
@@ -234,7 +269,7 @@ class FlightSoftware:
         if self.telemetry_every and self.tick % self.telemetry_every == 0:
             self.telemetry.append(self._telemetry(t_us, state, ref, cmd, controls))
         self.tick += 1
-        return codec.encode_actuators(self.mav, t_us, controls, armed=self.armed)
+        return codec.encode_actuators(self.mav, wire_us, controls, armed=self.armed)
 
     def _airborne_by_baro(self, imu: Any) -> bool:
         return bool(imu.pressure_alt - self.home.alt_m > AIRBORNE_HEIGHT_M)
@@ -243,7 +278,7 @@ class FlightSoftware:
         """Whether a joining controller is still in its thrust hold (airborne, shorter than JOIN_HOLD_S)."""
         return self._airborne_by_baro(imu) and len(self._join_hold) < round(JOIN_HOLD_S / self.dt_s)
 
-    def _await_estimator(self, imu: Any) -> bytes:
+    def _await_estimator(self, imu: Any, wire_us: int) -> bytes:
         """Joining a run in flight, before the estimator has its first GPS fix (at most one GPS period)
         and for at least JOIN_HOLD_S: if the barometer says airborne, hold the nominal hover thrust level
         and record the specific force it produces (`_measured_mass_kg`); on the ground, motors off."""
@@ -255,7 +290,7 @@ class FlightSoftware:
             self._join_hold.append((allocation.wrench[0], -imu.zacc))  # FRD: thrust is along -z
         self.counters["ticks_awaiting_estimator"] += 1
         self.tick += 1
-        return codec.encode_actuators(self.mav, imu.time_usec, controls, armed=airborne)
+        return codec.encode_actuators(self.mav, wire_us, controls, armed=airborne)
 
     def _truth_order(self, msg: Any) -> bytes:
         """Our plant sends a tick's truth before its HIL_SENSOR. A simulator that sends it after (as
@@ -278,9 +313,12 @@ class FlightSoftware:
     def _apply(self, msg: Any) -> None:
         msg_id = msg.get_msgId()
         if msg_id == codec.MSG_HIL_GPS:
-            self.estimator.update_gps(gps_input_from_message(msg))
+            gps = gps_input_from_message(msg)
+            if self.t0_us:
+                gps = gps._replace(time_usec=gps.time_usec - self.t0_us)
+            self.estimator.update_gps(gps)
             if msg.fix_type >= 3:
-                self.sensor_us["gps"] = msg.time_usec
+                self.sensor_us["gps"] = gps.time_usec
             return
         if self.state_source != "truth":
             return

@@ -175,3 +175,50 @@ def test_estimator_flown_spiral_tracks_within_20_cm() -> None:
     print(f"steady-state tracking RMS {rms:.3f} m; estimator position RMS {est_rms:.3f} m")
     assert rms <= 0.20
     assert est_rms <= 0.20
+
+
+@pytest.mark.slow
+def test_a_slow_first_answer_leaves_the_flight_bit_for_bit_the_in_process_run(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """docs/design.md §5: the plant holds the vehicle until the first answer; a controller that answers
+    late (a cold compile, a loaded machine) flies the same flight as the in-process run."""
+    import threading
+
+    from firmware_bridge import controller
+    from firmware_bridge.flight import FlightSoftware
+    from quav_sitl.lockstep import codec
+
+    original = FlightSoftware.handle
+    delayed = []
+
+    def slow_first_answer(self: FlightSoftware, msg):  # type: ignore[no-untyped-def]
+        if msg.get_msgId() == codec.MSG_HIL_SENSOR and not delayed:
+            delayed.append(msg.time_usec)
+            time.sleep(0.5)  # ~125 ticks of the plant's real-time hold go by
+        return original(self, msg)
+
+    monkeypatch.setattr(FlightSoftware, "handle", slow_first_answer)
+    port = _free_port()
+    truth = tmp_path / "truth.csv"
+    plant = _plant(port, "--duration", "4", "--record", str(truth))
+    config = controller.ControllerConfig(
+        scenario=SCENARIO, port=port, duration_s=4.0, publish_telemetry=False, gcs=(), no_gcs=True
+    )
+    stop = threading.Event()
+    flying = threading.Thread(target=controller.fly, args=(config,), kwargs={"stop": stop}, daemon=True)
+    flying.start()
+    (err,) = _finish(plant)
+    stop.set()
+    flying.join(timeout=10)
+    assert delayed, "the controller never saw a HIL_SENSOR"
+    held = int(err.split("the controller answered after ")[1].split()[0])
+    assert held >= 50, err[-2000:]  # the hold ran on in real time while the answer was late
+    sitl = read_csv_recording(truth)
+    reference = fly_loopback(load_setup(SCENARIO, overrides={"duration_s": 4.0}), state_source="estimate")
+    assert np.array_equal(sitl.data["t_us"], reference.truth["t_us"])
+    for name in ("pos_enu_m", "vel_enu_mps", "euler_rad"):
+        for k in range(3):
+            assert np.array_equal(sitl.data[f"{name}_{k}"], reference.truth[name][:, k]), (
+                f"{name}_{k} differs"
+            )

@@ -115,30 +115,41 @@ def test_px4_style_client_drives_the_plant_in_lockstep(plant_process, tmp_path: 
     controls = _hover_controls("hover")
     times, gps_times, quat_times = [], [], []
     acked = False
+    held: list[int] = []
+    t0 = None
     while True:
         msg = client.recv(timeout_s=10)
         assert msg is not None, "the plant stopped sending before the run ended"
         kind = msg.get_type()
-        if kind == "HIL_SENSOR":
+        if kind == "NAMED_VALUE_INT" and msg.name == codec.RUN_T0_NAME:
+            t0 = codec.decode_run_t0(msg)
+        elif kind == "HIL_SENSOR" and t0 is None:  # the hold: sim time passes, nothing is flown
+            assert msg.time_usec > 0 and not msg.fields_updated & codec.FIELDS_RESET
+            held.append(msg.time_usec)
+            if len(held) == 3:  # PX4 answers once some sim time has passed
+                client.answer(msg, controls)
+        elif kind == "HIL_SENSOR":
             if not times:
-                assert msg.time_usec == 0 and msg.fields_updated & codec.FIELDS_RESET  # a new run
+                assert msg.fields_updated & codec.FIELDS_RESET  # the run's first flown tick
                 assert msg.fields_updated & codec.FIELDS_ALL == codec.FIELDS_ALL
             else:
                 assert not msg.fields_updated & codec.FIELDS_RESET
-            times.append(msg.time_usec)
+            times.append(msg.time_usec - t0)
             client.answer(msg, controls)
-            if msg.time_usec >= 1_996_000:
+            if msg.time_usec - t0 >= 1_996_000:
                 break
-        elif kind == "HIL_GPS":
-            gps_times.append(msg.time_usec)
+        elif kind == "HIL_GPS" and t0 is not None:
+            gps_times.append(msg.time_usec - t0)
             assert msg.fix_type == 3 and abs(msg.lat - 473977420) < 1000
-        elif kind == "HIL_STATE_QUATERNION":
-            quat_times.append(msg.time_usec)
+        elif kind == "HIL_STATE_QUATERNION" and t0 is not None:
+            quat_times.append(msg.time_usec - t0)
         elif kind == "COMMAND_ACK":
             assert msg.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
             assert msg.result == mavlink.MAV_RESULT_ACCEPTED
             acked = True
     assert acked
+    assert held[:3] == [4000, 8000, 12000]  # every time_usec > 0, one tick apart
+    assert t0 == held[-1] + 4000  # the flight goes on from the tick after the last held one
     assert times == list(range(0, 2_000_000, 4000))  # one tick per answer, no gap, no repeat
     assert gps_times == [t for t in times if t % 100_000 == 0]  # 10 Hz
     # the interval request applies from the tick after the ack; after that every 5th tick
@@ -156,21 +167,34 @@ def test_stall_then_reconnect_resumes_the_same_run(plant_process) -> None:
     client = Px4LikeClient(port)
     run_id = client.recv().value
     controls = _hover_controls("hover")
-    last = None
+    client.answer(client.next_of("HIL_SENSOR"), controls)  # the first held tick: the hold ends
+    t0 = codec.decode_run_t0(client.next_of("NAMED_VALUE_INT"))
     for _ in range(50):
-        last = client.next_of("HIL_SENSOR")
-        client.answer(last, controls)
+        client.answer(client.next_of("HIL_SENSOR"), controls)
     pending = client.next_of("HIL_SENSOR")  # t = 50 ticks: do not answer it
-    assert pending.time_usec == 50 * 4000
-    assert client.next_of("HIL_SENSOR", timeout_s=1.0) is None  # no sim time passes without an answer
+    assert pending.time_usec == t0 + 50 * 4000
+    # after the first answer no sim time passes without an answer
+    assert client.next_of("HIL_SENSOR", timeout_s=1.0) is None
     client.close()
     again = Px4LikeClient(port)
     hello = again.recv()
     assert hello.get_type() == "NAMED_VALUE_INT" and hello.value == run_id  # the same run
+    assert again.next_of("NAMED_VALUE_INT").name == codec.HOLD_NAME  # held until it answers
+    held = again.next_of("HIL_SENSOR")
+    assert held.time_usec > pending.time_usec  # time never goes back
+    again.answer(held, controls)
+    t0_again = codec.decode_run_t0(again.next_of("NAMED_VALUE_INT"))
     resent = again.next_of("HIL_SENSOR")
-    assert resent.time_usec == pending.time_usec and not resent.fields_updated & codec.FIELDS_RESET
+    assert resent.time_usec == t0_again + 50 * 4000 > held.time_usec
+    assert not resent.fields_updated & codec.FIELDS_RESET
+    # the same pending tick: the same readings (the hold drew from its own generator)
+    assert (resent.xacc, resent.ygyro, resent.abs_pressure) == (
+        pending.xacc,
+        pending.ygyro,
+        pending.abs_pressure,
+    )
     again.answer(resent, controls)
-    assert again.next_of("HIL_SENSOR").time_usec == pending.time_usec + 4000
+    assert again.next_of("HIL_SENSOR").time_usec == resent.time_usec + 4000
     again.close()
     proc.terminate()
     _, err = proc.communicate(timeout=5)
@@ -184,7 +208,10 @@ def test_bad_input_on_the_plant_port_is_counted_and_ignored(plant_process) -> No
     client = Px4LikeClient(port)
     client.recv()  # RUN_ID
     controls = _hover_controls("hover")
+    client.answer(client.next_of("HIL_SENSOR"), controls)  # a held tick: the hold ends
+    assert client.next_of("NAMED_VALUE_INT").name == codec.RUN_T0_NAME
     sensor = client.next_of("HIL_SENSOR")
+    t0 = sensor.time_usec
     client.send(b"\x00garbage\xff" * 20)  # random bytes
     frame = bytearray(codec.encode_actuators(client.mav, sensor.time_usec, controls, armed=True))
     frame[-1] ^= 0xFF  # bad CRC
@@ -193,12 +220,12 @@ def test_bad_input_on_the_plant_port_is_counted_and_ignored(plant_process) -> No
     assert client.next_of("HIL_SENSOR", timeout_s=0.5) is None  # none of these was an answer
     client.send(codec.encode_actuators(client.mav, sensor.time_usec, (math.nan, 0.5, 2.0, 0.5), armed=True))
     sensor = client.next_of("HIL_SENSOR")  # NaN/out-of-range answer: counted, last command held
-    assert sensor.time_usec == 4000
+    assert sensor.time_usec == t0 + 4000
     client.send(client.mav.system_time_encode(0, 0).pack(client.mav))  # a valid but unexpected message
     for _ in range(100):
         client.answer(sensor, controls)
         sensor = client.next_of("HIL_SENSOR")
-    assert sensor.time_usec == 101 * 4000
+    assert sensor.time_usec == t0 + 101 * 4000
     assert all(math.isfinite(v) for v in (sensor.xacc, sensor.yacc, sensor.zacc, sensor.xgyro))
     assert abs(sensor.zacc + 9.81) < 1.0  # still hovering: specific force ≈ −g in FRD
     client.close()

@@ -46,6 +46,11 @@ MODE_ARMED = mavlink.MAV_MODE_FLAG_SAFETY_ARMED | mavlink.MAV_MODE_FLAG_CUSTOM_M
 MODE_DISARMED = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED  # 1
 FLAG_LOCKSTEP = 1
 RUN_ID_NAME = "RUN_ID"
+# The hold before a connection's first answer (docs/design.md §5): HOLD opens it (the ticks that follow
+# are the held vehicle's, answered but not flown); RUN_T0 closes it and names the wire time of the flight's
+# t = 0 exactly: ``time_boot_ms`` = t0 // 1000 and ``value`` = t0 % 1000 (µs). PX4 ignores both.
+HOLD_NAME = "HOLD"
+RUN_T0_NAME = "RUN_T0"
 
 
 def endpoint(side: str, *, system_id: int = 1) -> mavlink.MAVLink:
@@ -60,12 +65,18 @@ def endpoint(side: str, *, system_id: int = 1) -> mavlink.MAVLink:
 
 
 def encode_sensor(
-    mav: mavlink.MAVLink, imu: ImuSample, *, reset: bool = False, fields: int = FIELDS_ALL
+    mav: mavlink.MAVLink,
+    imu: ImuSample,
+    *,
+    reset: bool = False,
+    fields: int = FIELDS_ALL,
+    time_usec: int | None = None,
 ) -> bytes:
+    """HIL_SENSOR; ``time_usec`` (the wire time) defaults to the sample's own time."""
     a, g, m = imu.accel_frd_mps2, imu.gyro_frd_rad_s, imu.mag_frd_gauss
     return _frame(
         mav, mavlink.MAVLink_hil_sensor_message,
-        imu.t_us,
+        imu.t_us if time_usec is None else time_usec,
         a[0], a[1], a[2],
         g[0], g[1], g[2],
         m[0], m[1], m[2],
@@ -78,14 +89,15 @@ def encode_sensor(
     )  # fmt: skip
 
 
-def encode_gps(mav: mavlink.MAVLink, gps: GpsSample) -> bytes:
+def encode_gps(mav: mavlink.MAVLink, gps: GpsSample, *, time_usec: int | None = None) -> bytes:
     # HIL_GPS velocities are int16 cm/s (uint16 for the ground speed, 65535 = unknown): a vehicle faster
     # than 327 m/s (a runaway flight) saturates them instead of failing to encode
     vn, ve, vd = (_clamp_int(v, -32768, 32767) for v in gps.vel_ned_cm_s)
     speed = _clamp_int(gps.ground_speed_cm_s, 0, 65534)
     return _frame(
         mav, mavlink.MAVLink_hil_gps_message,
-        gps.t_us, gps.fix_type, gps.lat_deg_e7, gps.lon_deg_e7, gps.alt_mm, gps.eph_cm, gps.epv_cm,
+        gps.t_us if time_usec is None else time_usec,
+        gps.fix_type, gps.lat_deg_e7, gps.lon_deg_e7, gps.alt_mm, gps.eph_cm, gps.epv_cm,
         speed, vn, ve, vd, gps.cog_cdeg, gps.satellites_visible, 0, 0,
     )  # fmt: skip
 
@@ -95,7 +107,12 @@ def _clamp_int(value: float, lo: int, hi: int) -> int:
 
 
 def encode_state_quaternion(
-    mav: mavlink.MAVLink, truth: Truth, home: frames.GeoPoint, *, gravity_mps2: float
+    mav: mavlink.MAVLink,
+    truth: Truth,
+    home: frames.GeoPoint,
+    *,
+    gravity_mps2: float,
+    time_usec: int | None = None,
 ) -> bytes:
     """HIL_STATE_QUATERNION: attitude NED→FRD, FRD rates, position degE7/mm, NED cm/s, FRD mG."""
     q = frames.q_enu_flu_to_ned_frd(truth.q_wxyz)
@@ -110,7 +127,7 @@ def encode_state_quaternion(
     i16 = (-32768, 32767)
     return _frame(
         mav, mavlink.MAVLink_hil_state_quaternion_message,
-        truth.t_us, list(q), p, q_, r,
+        truth.t_us if time_usec is None else time_usec, list(q), p, q_, r,
         round(geo.lat_deg * 1e7), round(geo.lon_deg * 1e7), round(geo.alt_m * 1000.0),
         _clamp_int(vn * 100, *i16), _clamp_int(ve * 100, *i16), _clamp_int(vd * 100, *i16),
         _clamp_int(speed, 0, 65535), _clamp_int(speed, 0, 65535),
@@ -121,14 +138,15 @@ def encode_state_quaternion(
 _UNKNOWN_COVARIANCE = [math.nan] + [0.0] * 20
 
 
-def encode_odometry(mav: mavlink.MAVLink, truth: Truth) -> bytes:
+def encode_odometry(mav: mavlink.MAVLink, truth: Truth, *, time_usec: int | None = None) -> bytes:
     """ODOMETRY: float truth, local NED about home, velocity in NED (child frame LOCAL_NED), FRD rates."""
     x, y, z = frames.enu_to_ned(truth.pos_enu_m)
     vx, vy, vz = frames.enu_to_ned(truth.vel_enu_mps)
     p, q_, r = frames.flu_to_frd(truth.omega_body_rad_s)
     q = frames.q_enu_flu_to_ned_frd(truth.q_wxyz)
     msg = mav.odometry_encode(
-        truth.t_us, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_NED, x, y, z, list(q), vx, vy, vz,
+        truth.t_us if time_usec is None else time_usec,
+        mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_NED, x, y, z, list(q), vx, vy, vz,
         p, q_, r, _UNKNOWN_COVARIANCE, _UNKNOWN_COVARIANCE, 0, mavlink.MAV_ESTIMATOR_TYPE_NAIVE, 100,
     )  # fmt: skip
     return msg.pack(mav)
@@ -136,6 +154,23 @@ def encode_odometry(mav: mavlink.MAVLink, truth: Truth) -> bytes:
 
 def encode_run_id(mav: mavlink.MAVLink, run_id: int, *, t_us: int) -> bytes:
     return mav.named_value_int_encode(t_us // 1000 & 0xFFFFFFFF, RUN_ID_NAME.encode(), run_id).pack(mav)
+
+
+def encode_hold(mav: mavlink.MAVLink, *, t_us: int) -> bytes:
+    """HOLD: the ticks that follow hold the vehicle until the controller's first answer."""
+    return mav.named_value_int_encode(t_us // 1000 & 0xFFFFFFFF, HOLD_NAME.encode(), 1).pack(mav)
+
+
+def encode_run_t0(mav: mavlink.MAVLink, t0_us: int) -> bytes:
+    """RUN_T0: the hold is over; the flight's t = 0 is wire time ``t0_us`` (exact, in two fields)."""
+    return mav.named_value_int_encode(t0_us // 1000 & 0xFFFFFFFF, RUN_T0_NAME.encode(), t0_us % 1000).pack(
+        mav
+    )
+
+
+def decode_run_t0(msg: Any) -> int:
+    """The wire time (µs) a RUN_T0 names."""
+    return int(msg.time_boot_ms) * 1000 + int(msg.value)
 
 
 def encode_command_ack(mav: mavlink.MAVLink, command: int, result: int) -> bytes:

@@ -2,9 +2,10 @@
 
 The plant is the TCP server (TCP_NODELAY, address reuse, 127.0.0.1 unless told otherwise); the controller
 connects as PX4 does. One controller at a time; one that disconnects can reconnect and resumes the same
-run (it receives the pending tick again). A missing answer is a stall: counted and logged, never
-integrated through. Truth goes to zenoh ``quav/{v}/truth`` and, with ``--record``, to a CSV file, at the
-scenario's telemetry rate in sim time.
+run. Until a connection's first answer the vehicle is held and sim time runs on at real time (or
+slower under ``--speed``), one held tick per tick of wall time (docs/design.md §5). After that a missing
+answer is a stall: counted and logged, never integrated through. Truth goes to zenoh ``quav/{v}/truth``
+and, with ``--record``, to a CSV file, at the scenario's telemetry rate in sim time.
 """
 
 from __future__ import annotations
@@ -160,6 +161,10 @@ def serve(config: PlantConfig, *, stop: threading.Event, session: Any = None) ->
         config.host, config.tcp_port, config.vehicle_id, setup.scenario.name, core.run_id,
     )  # fmt: skip
     speed = None if config.speed == "max" else float(config.speed)
+    # the hold runs at real time, or slower under --speed: one held tick per period of wall time
+    hold_period_s = core.tick_us / 1e6 / min(1.0, speed if speed is not None else 1.0)
+    next_hold = 0.0
+    hold_logged = False
     started = time.monotonic()
     wall0, sim0 = started, 0.0
     client: socket.socket | None = None
@@ -184,17 +189,38 @@ def serve(config: PlantConfig, *, stop: threading.Event, session: Any = None) ->
                 client.settimeout(_POLL_S)
                 core.counters["connections"] += 1
                 parser = codec.Parser.create(rejected=parser.rejected)  # no half frame from the last link
-                log.info("controller connected from %s:%d; sending t=%.3f s", *peer, core.t_us / 1e6)
+                log.info(
+                    "controller connected from %s:%d; holding the vehicle at t=%.3f s until it answers",
+                    *peer, core.t_us / 1e6,
+                )  # fmt: skip
                 try:
                     client.sendall(core.greeting())
                 except OSError:
                     client.close()
                     client = None
-                waiting_since, stall_logged = time.monotonic(), False
+                waiting_since, stall_logged, hold_logged = time.monotonic(), False, False
+                next_hold = time.monotonic() + hold_period_s
                 continue
+            if core.holding:
+                now = time.monotonic()
+                if now >= next_hold:
+                    next_hold = max(next_hold + hold_period_s, now)
+                    if not hold_logged and now - waiting_since > config.stall_log_s:
+                        hold_logged = True
+                        log.info("holding the vehicle: no answer from the controller yet (%d held ticks)",
+                                 core.hold_ticks)  # fmt: skip
+                    try:
+                        client.sendall(core.hold_tick())
+                    except OSError:
+                        client.close()
+                        client = None
+                        continue
+                client.settimeout(max(1e-4, next_hold - time.monotonic()))
             try:
                 data = client.recv(65536)
             except TimeoutError:
+                if core.holding:
+                    continue
                 waited = time.monotonic() - waiting_since
                 if waited > config.stall_log_s and not stall_logged:
                     stalls += 1
@@ -211,6 +237,7 @@ def serve(config: PlantConfig, *, stop: threading.Event, session: Any = None) ->
                 client = None
                 continue
             out = b""
+            was_holding = core.holding
             for msg in parser.feed(data):
                 before = core.answered
                 reply = core.handle(msg)
@@ -228,10 +255,16 @@ def serve(config: PlantConfig, *, stop: threading.Event, session: Any = None) ->
                     sink.maybe_emit()
                     log.info("new run %d", core.run_id)
                     wall0, sim0 = time.monotonic(), 0.0
-                    reply = core.pending
+                    reply = core.announce()
+                    next_hold = time.monotonic() + hold_period_s
                 if reply:
                     out += reply
                     waiting_since, stall_logged = time.monotonic(), False
+            if was_holding and not core.holding:
+                client.settimeout(_POLL_S)
+                wall0, sim0 = time.monotonic(), core.plant.t_s
+                log.info("the controller answered after %d held ticks: flying from t=%.3f s",
+                         core.hold_ticks, core.t_us / 1e6)  # fmt: skip
             kinds = (len(core.counters), len(parser.rejected))  # a new kind of rejection adds a key
             if kinds != seen_kinds:
                 seen_kinds = kinds
