@@ -66,10 +66,11 @@ def main(binary: Path, quav: str) -> dict:
         [quav, "plant", "--scenario", "external", "--speed", "1.0", "--no-truth", "--record", str(truth)],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )  # fmt: skip
-    gcs = mavutil.mavlink_connection("udpin:127.0.0.1:14550", source_system=255)
-    px4 = _px4(binary, work / "rootfs")
     result: dict = {"work": str(work)}
+    px4 = None
     try:
+        gcs = mavutil.mavlink_connection("udpin:127.0.0.1:14550", source_system=255)
+        px4 = _px4(binary, work / "rootfs")
         hb = gcs.wait_heartbeat(timeout=60)
         result["autopilot"] = None if hb is None else hb.autopilot
         # PX4 refuses to arm until its preflight checks pass (EKF2 aligned, GPS checks): ask once a second
@@ -87,15 +88,21 @@ def main(binary: Path, quav: str) -> dict:
         result["descent"] = _altitudes(gcs, 20)
         hb = gcs.wait_heartbeat(timeout=5)
         result["armed_after"] = bool(hb and hb.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
-    finally:
-        px4.terminate()
-        try:
-            px4_out, _ = px4.communicate(timeout=10)
-        except subprocess.TimeoutExpired:
-            px4.kill()
-            px4_out, _ = px4.communicate()
+    finally:  # never leave a PX4 or a plant behind, whatever failed
+        px4_out = ""
+        if px4 is not None:
+            px4.terminate()
+            try:
+                px4_out, _ = px4.communicate(timeout=10)
+            except subprocess.TimeoutExpired:
+                px4.kill()
+                px4_out, _ = px4.communicate()
         plant.terminate()
-        plant_out, _ = plant.communicate(timeout=10)
+        try:
+            plant_out, _ = plant.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            plant.kill()
+            plant_out, _ = plant.communicate()
     result["px4_log"] = [
         line for line in px4_out.splitlines() if "INFO" in line or "ERROR" in line or "WARN" in line
     ]
