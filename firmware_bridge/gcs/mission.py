@@ -48,208 +48,50 @@ QGroundControl uploaded in GLOBAL_RELATIVE_ALT.
 from __future__ import annotations
 
 import collections
-import math
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from collections.abc import Callable
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
-MISSION = mavlink.MAV_MISSION_TYPE_MISSION
-FENCE = mavlink.MAV_MISSION_TYPE_FENCE
-RALLY = mavlink.MAV_MISSION_TYPE_RALLY
-ALL = mavlink.MAV_MISSION_TYPE_ALL
-TYPE_NAMES = {MISSION: "mission", FENCE: "fence", RALLY: "rally", ALL: "all"}
-
-CMD_WAYPOINT = mavlink.MAV_CMD_NAV_WAYPOINT  # 16
-CMD_RTL = mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH  # 20
-CMD_LAND = mavlink.MAV_CMD_NAV_LAND  # 21
-CMD_TAKEOFF = mavlink.MAV_CMD_NAV_TAKEOFF  # 22
-SUPPORTED_COMMANDS = frozenset({CMD_WAYPOINT, CMD_RTL, CMD_LAND, CMD_TAKEOFF})
-HERE_COMMANDS = frozenset({CMD_LAND, CMD_TAKEOFF})  # may leave the position to the vehicle
-
-FRAME_MISSION = mavlink.MAV_FRAME_MISSION  # 2: no position (RTL)
-GLOBAL_FRAMES = frozenset(
-    {
-        mavlink.MAV_FRAME_GLOBAL,  # 0
-        mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,  # 3
-        mavlink.MAV_FRAME_GLOBAL_INT,  # 5
-        mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,  # 6
-    }
+# the item rules and the transfer bookkeeping live in mission_items / mission_transfer; every name this
+# module had stays importable from here
+from firmware_bridge.gcs.mission_items import (  # noqa: F401
+    _FLOAT_FRAME,
+    _INT_FRAME,
+    ALL,
+    CMD_LAND,
+    CMD_RTL,
+    CMD_TAKEOFF,
+    CMD_WAYPOINT,
+    DEG_E7,
+    FENCE,
+    FRAME_MISSION,
+    GLOBAL_FRAMES,
+    HERE_COMMANDS,
+    INT32_MAX,
+    MISSION,
+    RALLY,
+    RELATIVE_FRAMES,
+    RESULT_NAMES,
+    SUPPORTED_COMMANDS,
+    SUPPORTED_FRAMES,
+    TYPE_NAMES,
+    MissionItem,
+    MissionItemRejected,
+    _result_name,
+    _type_name,
 )
-SUPPORTED_FRAMES = GLOBAL_FRAMES | {FRAME_MISSION}
-RELATIVE_FRAMES = frozenset(
-    {mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT}
+from firmware_bridge.gcs.mission_transfer import (
+    MissionTransfers,
+    Partner,
+    _Download,
+    _Out,
+    _partner_name,
+    _Upload,
 )
-# how a frame is written in a downloaded MISSION_ITEM_INT / MISSION_ITEM (PX4's format_mavlink_mission_item)
-_INT_FRAME = {0: 5, 3: 6, 5: 5, 6: 6, 2: 2}
-_FLOAT_FRAME = {0: 0, 3: 3, 5: 0, 6: 3, 2: 2}
-
-INT32_MAX = 2**31 - 1
-DEG_E7 = 1e7
-
-# MAV_MISSION_RESULT value -> "unsupported_frame", ... (the counters' suffixes)
-RESULT_NAMES = {
-    value: entry.name.removeprefix("MAV_MISSION_").lower()
-    for value, entry in mavlink.enums["MAV_MISSION_RESULT"].items()
-    if entry.name != "MAV_MISSION_RESULT_ENUM_END"
-}
 
 
-def _result_name(result: int) -> str:
-    return RESULT_NAMES.get(result, str(result))
-
-
-def _type_name(mission_type: int) -> str:
-    return TYPE_NAMES.get(mission_type, f"type {mission_type}")
-
-
-class MissionItemRejected(ValueError):
-    """A mission item the vehicle cannot fly; ``result`` is the MAV_MISSION_RESULT to answer with."""
-
-    def __init__(self, result: int, reason: str) -> None:
-        super().__init__(reason)
-        self.result = result
-        self.reason = reason
-
-
-@dataclass(frozen=True)
-class MissionItem:
-    """One accepted mission item, in degrees and metres (lat/lon NaN: no position, or "here")."""
-
-    seq: int
-    command: int  # MAV_CMD_NAV_WAYPOINT (16), NAV_RETURN_TO_LAUNCH (20), NAV_LAND (21), NAV_TAKEOFF (22)
-    frame: int  # as received
-    lat_deg: float  # NaN: no position (RTL), or "at the current position" (take-off, land)
-    lon_deg: float
-    alt_m: float  # as sent: above home if relative_alt, else AMSL
-    relative_alt: bool  # True for GLOBAL_RELATIVE_ALT(_INT)
-    param1: float
-    param2: float
-    param3: float
-    param4: float  # yaw, deg (NaN: keep)
-    autocontinue: bool
-
-    @property
-    def has_position(self) -> bool:
-        return not (math.isnan(self.lat_deg) or math.isnan(self.lon_deg))
-
-    @classmethod
-    def from_message(cls, msg: Any) -> MissionItem:
-        """Parse a MISSION_ITEM_INT (x, y in degE7) or a legacy MISSION_ITEM (x, y in degrees).
-
-        Raises `MissionItemRejected` with the MAV_MISSION_RESULT for what PX4 would refuse.
-        """
-        is_int = msg.get_type() == "MISSION_ITEM_INT"
-        seq, frame, command = int(msg.seq), int(msg.frame), int(msg.command)
-        if frame not in SUPPORTED_FRAMES:
-            raise MissionItemRejected(mavlink.MAV_MISSION_UNSUPPORTED_FRAME, f"has unsupported frame {frame}")
-        if command not in SUPPORTED_COMMANDS:
-            raise MissionItemRejected(mavlink.MAV_MISSION_UNSUPPORTED, f"has unsupported command {command}")
-        alt_m = float(msg.z)
-        lat_deg = lon_deg = math.nan
-        if command != CMD_RTL:
-            if frame == FRAME_MISSION:
-                raise MissionItemRejected(
-                    mavlink.MAV_MISSION_UNSUPPORTED_FRAME,
-                    f"has frame {frame} but command {command} needs a position",
-                )
-            x, y = msg.x, msg.y
-            if is_int:
-                here = (x == 0 and y == 0) or (x == INT32_MAX and y == INT32_MAX)
-                lat, lon = x / DEG_E7, y / DEG_E7
-            else:
-                here = (x == 0 and y == 0) or (math.isnan(x) and math.isnan(y))
-                lat, lon = float(x), float(y)
-            if not (here and command in HERE_COMMANDS):
-                if not (math.isfinite(lat) and -90.0 <= lat <= 90.0):
-                    raise MissionItemRejected(
-                        mavlink.MAV_MISSION_INVALID_PARAM5_X, f"has invalid latitude {lat}"
-                    )
-                if not (math.isfinite(lon) and -180.0 <= lon <= 180.0):
-                    raise MissionItemRejected(
-                        mavlink.MAV_MISSION_INVALID_PARAM6_Y, f"has invalid longitude {lon}"
-                    )
-                lat_deg, lon_deg = lat, lon
-            if not math.isfinite(alt_m):
-                raise MissionItemRejected(mavlink.MAV_MISSION_INVALID_PARAM7, f"has invalid altitude {alt_m}")
-        return cls(
-            seq=seq,
-            command=command,
-            frame=frame,
-            lat_deg=lat_deg,
-            lon_deg=lon_deg,
-            alt_m=alt_m,
-            relative_alt=frame in RELATIVE_FRAMES,
-            param1=float(msg.param1),
-            param2=float(msg.param2),
-            param3=float(msg.param3),
-            param4=float(msg.param4),
-            autocontinue=bool(msg.autocontinue),
-        )
-
-    def to_message(
-        self, target_system: int, target_component: int
-    ) -> mavlink.MAVLink_mission_item_int_message:
-        """This item as a MISSION_ITEM_INT for a download (x, y in degE7; 0, 0 without a position)."""
-        x, y = (round(self.lat_deg * DEG_E7), round(self.lon_deg * DEG_E7)) if self.has_position else (0, 0)
-        return self._message(
-            mavlink.MAVLink_mission_item_int_message, _INT_FRAME, target_system, target_component, x, y
-        )
-
-    def to_legacy_message(
-        self, target_system: int, target_component: int
-    ) -> mavlink.MAVLink_mission_item_message:
-        """This item as a legacy MISSION_ITEM (x, y in float degrees), the answer to MISSION_REQUEST."""
-        x, y = (self.lat_deg, self.lon_deg) if self.has_position else (0.0, 0.0)
-        return self._message(
-            mavlink.MAVLink_mission_item_message, _FLOAT_FRAME, target_system, target_component, x, y
-        )
-
-    def _message(
-        self, cls: Any, frames: Mapping[int, int], target_system: int, target_component: int, x: Any, y: Any
-    ) -> Any:
-        return cls(
-            target_system, target_component, self.seq, frames[self.frame], self.command, 0,
-            int(self.autocontinue), self.param1, self.param2, self.param3, self.param4, x, y, self.alt_m,
-            MISSION,
-        )  # fmt: skip
-
-
-Partner = tuple[int, int]  # (sysid, compid) of the ground station
-
-
-@dataclass
-class _Upload:
-    partner: Partner
-    count: int
-    last_sent_s: float  # when the pending MISSION_REQUEST_INT went out
-    items: list[MissionItem] = field(default_factory=list)
-    retries: int = 0  # retransmissions of the pending request
-
-
-@dataclass
-class _Download:
-    partner: Partner
-    items: tuple[MissionItem, ...]  # the mission as it was at MISSION_REQUEST_LIST
-    last_recv_s: float
-    next_seq: int = 0  # one past the highest item sent
-
-    @property
-    def all_sent(self) -> bool:
-        return self.next_seq >= len(self.items)
-
-
-@dataclass
-class _Out:
-    replies: list[Any] = field(default_factory=list)
-    warnings: list[str] = field(default_factory=list)
-
-    def result(self) -> tuple[list[Any], list[str]]:
-        return self.replies, self.warnings
-
-
-class MissionProtocol:
+class MissionProtocol(MissionTransfers):
     """The mission microservice of one vehicle (system ``system_id``, component ``component_id``)."""
 
     def __init__(
@@ -521,71 +363,3 @@ class MissionProtocol:
             out.warnings.append(f"Mission set current refused: item {seq} refused by the vehicle")
         else:
             self.counters["set_current"] += 1
-
-    # --------------------------------------------------------------------------------------- helpers
-
-    def _addressed_to_us(self, msg: Any) -> bool:
-        target_system = getattr(msg, "target_system", 0)
-        target_component = getattr(msg, "target_component", 0)
-        return target_system in (0, self.system_id) and target_component in (
-            mavlink.MAV_COMP_ID_ALL,
-            self.component_id,
-            mavlink.MAV_COMP_ID_MISSIONPLANNER,  # PX4 accepts it too (CHECK_SYSID_COMPID_MISSION)
-        )
-
-    def _busy_for(self, src: Partner, what: str, mission_type: int, out: _Out) -> bool:
-        """True (and DENIED sent) if another partner's transfer runs; a finished download gives way."""
-        tr = self._transfer
-        if tr is None or tr.partner == src:
-            return False
-        if isinstance(tr, _Download) and tr.all_sent:
-            self._transfer = None  # only its final ACK is missing: done, as PX4 treats it
-            self.counters["download_done_without_ack"] += 1
-            return False
-        self.counters[f"{what}_denied_busy"] += 1
-        out.replies.append(self._ack(src, mavlink.MAV_MISSION_DENIED, mission_type))
-        kind = "an upload from" if isinstance(tr, _Upload) else "a download to"
-        out.warnings.append(f"Mission {what} refused: busy with {kind} {_partner_name(tr.partner)}")
-        return True
-
-    def _end_own_transfer(self, out: _Out, *, restart: bool) -> None:
-        """The partner starts something new: its own transfer in progress ends (old mission intact)."""
-        tr = self._transfer
-        self._transfer = None
-        self._last_upload = None
-        if isinstance(tr, _Upload):
-            if restart:
-                self.counters["upload_restarted"] += 1
-            else:
-                self.counters["upload_failed_abandoned"] += 1
-                out.warnings.append(f"Mission upload abandoned at item {len(tr.items)} of {tr.count}")
-        elif isinstance(tr, _Download):
-            self.counters["download_abandoned"] += 1
-
-    def _unknown_type(self, src: Partner, mission_type: int, what: str, out: _Out) -> None:
-        self.counters["unsupported_mission_type"] += 1
-        out.replies.append(self._ack(src, mavlink.MAV_MISSION_UNSUPPORTED, mission_type))
-        out.warnings.append(f"Mission {what} refused: unsupported mission type {mission_type}")
-
-    def _commit(self, items: tuple[MissionItem, ...]) -> None:
-        self.mission = items
-        if not items:
-            self._last_upload = None
-        if self.on_mission is not None:
-            self.on_mission(items)
-
-    @staticmethod
-    def _ack(dst: Partner, result: int, mission_type: int) -> mavlink.MAVLink_mission_ack_message:
-        return mavlink.MAVLink_mission_ack_message(dst[0], dst[1], result, mission_type)
-
-    @staticmethod
-    def _count(dst: Partner, count: int, mission_type: int) -> mavlink.MAVLink_mission_count_message:
-        return mavlink.MAVLink_mission_count_message(dst[0], dst[1], count, mission_type)
-
-    @staticmethod
-    def _request(dst: Partner, seq: int) -> mavlink.MAVLink_mission_request_int_message:
-        return mavlink.MAVLink_mission_request_int_message(dst[0], dst[1], seq, MISSION)
-
-
-def _partner_name(partner: Partner) -> str:
-    return f"{partner[0]}/{partner[1]}"
