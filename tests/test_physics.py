@@ -275,7 +275,8 @@ def test_sensors_at_rest(name: str) -> None:
     assert gps.lat_deg_e7 == round(home.lat_deg * 1e7) and gps.lon_deg_e7 == round(home.lon_deg * 1e7)
     assert gps.vel_ned_cm_s == (0, 0, 0)
     # level, facing east (yaw 0 in ENU): the field's north component lies along body −y (FRD +... −y)
-    north, east, down = 0.2163, 0.0121, 0.4306
+    # PX4 v1.14's world magnetic model at Zürich: 0.4813 G, inclination 63.118°, declination 3.058° E
+    north, east, down = 0.2173, 0.0116, 0.4293
     assert imu.mag_frd_gauss == pytest.approx((east, -north, down), abs=1e-3)
 
 
@@ -286,7 +287,7 @@ def test_sensors_follow_attitude_and_rates() -> None:
     plant.reset(state=airborne(5.0, q=q, omega=(0.1, 0.2, 0.3)))
     imu = plant.sensors()
     assert imu.gyro_frd_rad_s == pytest.approx((0.1, -0.2, -0.3))
-    assert imu.mag_frd_gauss[0] == pytest.approx(0.2163, abs=1e-3)
+    assert imu.mag_frd_gauss[0] == pytest.approx(0.2173, abs=1e-3)
     gps = plant.gps()
     plant.reset(state=PlantState(pos_enu_m=(3.0, 4.0, 5.0), vel_enu_mps=(1.0, 2.0, -0.5), q_wxyz=q,
                                  omega_body_rad_s=(0.0, 0.0, 0.0)))  # fmt: skip

@@ -29,7 +29,10 @@ from quav_sitl.contracts import frames
 from quav_sitl.physics.plant import Truth
 from quav_sitl.physics.sensors import GpsSample, ImuSample
 
-# HIL_SENSOR.fields_updated groups, as PX4's simulator_mavlink reads them
+# HIL_SENSOR.fields_updated groups, as PX4's simulator_mavlink (v1.14, SimulatorMavlink::update_sensors)
+# reads them: a group is used only when *all* its bits are set. Baro is abs pressure (bit 9), pressure
+# altitude (11) and temperature (12); bit 10 (differential pressure) would publish an airspeed sensor, so a
+# multicopter leaves it clear.
 FIELDS_ACCEL = 0b111
 FIELDS_GYRO = 0b111 << 3
 FIELDS_MAG = 0b111 << 6
@@ -72,7 +75,18 @@ def encode_sensor(
     fields: int = FIELDS_ALL,
     time_usec: int | None = None,
 ) -> bytes:
-    """HIL_SENSOR; ``time_usec`` (the wire time) defaults to the sample's own time."""
+    """HIL_SENSOR; ``time_usec`` (the wire time) defaults to the sample's own time.
+
+    What PX4 v1.14's simulator_mavlink does with each field (checked by tests/px4_double.py):
+    - ``time_usec`` sets PX4's lockstep clock (sensor ``id`` 0 only): it must be > 0 and increase;
+    - ``id`` 0: the primary IMU, the one lockstep runs on (a second instance would be id 1);
+    - accel: FRD specific force in m/s² ((0, 0, −g) level at rest), fed to a FIFO of range ±16 g;
+    - gyro: FRD rad/s (range ±2000 °/s); mag: FRD gauss, used as is (EKF2 gates it against its world
+      magnetic model for the GPS position); abs_pressure hPa (×100 to Pa); temperature °C, taken from
+      the baro group and used for every sensor; pressure_alt is not read by PX4 (ours is the ISA altitude
+      of abs_pressure); diff_pressure 0 and its bit clear;
+    - bit 31 (reset) is not read by PX4: it is ours, on a run's first tick.
+    """
     a, g, m = imu.accel_frd_mps2, imu.gyro_frd_rad_s, imu.mag_frd_gauss
     return _frame(
         mav, mavlink.MAVLink_hil_sensor_message,
@@ -90,6 +104,13 @@ def encode_sensor(
 
 
 def encode_gps(mav: mavlink.MAVLink, gps: GpsSample, *, time_usec: int | None = None) -> bytes:
+    """HIL_GPS. PX4 v1.14's simulator_mavlink publishes it as sensor_gps: lat/lon degE7 → degrees, alt mm
+    → m (both MSL and ellipsoid), eph/epv cm → m, vel/vn/ve/vd cm/s → m/s with ``vel_ned_valid`` always
+    true (so the velocity must always be meaningful), cog cdeg → rad with 65535 → NaN (unknown),
+    satellites_visible → satellites_used, fix_type as is, and time_usec as the UTC time. ``id`` 0 (a
+    different id makes another GPS instance); ``yaw`` 0 = no GPS heading. EKF2 starts using GPS once its
+    checks have passed for 10 s: fix ≥ 3, ≥ 6 satellites, eph ≤ 3 m, epv ≤ 5 m, and, at rest on the
+    ground, little drift of position and velocity (tests/px4_double.py checks these)."""
     # HIL_GPS velocities are int16 cm/s (uint16 for the ground speed, 65535 = unknown): a vehicle faster
     # than 327 m/s (a runaway flight) saturates them instead of failing to encode
     vn, ve, vd = (_clamp_int(v, -32768, 32767) for v in gps.vel_ned_cm_s)
@@ -114,7 +135,14 @@ def encode_state_quaternion(
     gravity_mps2: float,
     time_usec: int | None = None,
 ) -> bytes:
-    """HIL_STATE_QUATERNION: attitude NED→FRD, FRD rates, position degE7/mm, NED cm/s, FRD mG."""
+    """HIL_STATE_QUATERNION: attitude NED→FRD, FRD rates, position degE7/mm, NED cm/s, FRD mG.
+
+    PX4 v1.14 publishes it as ground truth only (groundtruth attitude, angular velocity, global and local
+    position; never to the estimator): ``attitude_quaternion`` w, x, y, z rotating FRD body vectors into
+    NED (unit norm), rollspeed/pitchspeed/yawspeed FRD rad/s, lat/lon degE7, alt mm, vx/vy/vz NED cm/s,
+    xacc/yacc/zacc mG (ours: the FRD specific force, (0, 0, −1000) at rest). PX4 asks for it every 5 ms
+    with SET_MESSAGE_INTERVAL. Airspeeds are the ground speed (cm/s): gusts are forces here, not a wind.
+    """
     q = frames.q_enu_flu_to_ned_frd(truth.q_wxyz)
     p, q_, r = frames.flu_to_frd(truth.omega_body_rad_s)
     geo = frames.enu_to_geodetic(home, truth.pos_enu_m)

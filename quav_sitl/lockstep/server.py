@@ -11,7 +11,9 @@ and, with ``--record``, to a CSV file, at the scenario's telemetry rate in sim t
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
+import os
 import socket
 import threading
 import time
@@ -21,12 +23,20 @@ from pathlib import Path
 from typing import Any
 
 from quav_sitl.contracts import schema
-from quav_sitl.contracts.config import InvalidValue
+from quav_sitl.contracts.config import ConfigError, InvalidValue
 from quav_sitl.contracts.params import load_setup
 from quav_sitl.contracts.recording import CsvRecordingWriter
 from quav_sitl.lockstep import codec
 from quav_sitl.lockstep.core import SimulatorCore
-from quav_sitl.tools.options import build_config, home_for_instance, plant_port, speed_argument, vehicle_id
+from quav_sitl.tools.options import (
+    build_config,
+    home_from_environment,
+    parse_home,
+    plant_home,
+    plant_port,
+    speed_argument,
+    vehicle_id,
+)
 from quav_sitl.tools.zenoh_io import ZenohOptions
 
 _POLL_S = 0.05
@@ -38,6 +48,9 @@ class PlantConfig:
     instance: int = 0
     host: str = "127.0.0.1"
     port: int | None = None  # default 4560 + instance
+    # "LAT,LON,ALT" (degrees, degrees, m AMSL); default: PX4_HOME_LAT/LON/ALT (`quav plant` only), else
+    # Zürich moved 5 m·i east for instance i (`home_for_instance`). A given home is used as is.
+    home: str | None = None
     speed: float | str = "max"  # "max", or the ratio of sim time to wall time (1.0 = real time)
     duration_s: float | None = None  # default: the scenario's
     repeat: int = 1  # runs to fly before exiting; 0 = forever
@@ -59,6 +72,11 @@ class PlantConfig:
             raise InvalidValue("repeat", f"must be >= 0, got {self.repeat}")
         if self.instance < 0:
             raise InvalidValue("instance", f"must be >= 0, got {self.instance}")
+        if self.home is not None:
+            try:
+                parse_home(self.home)
+            except ValueError as exc:
+                raise InvalidValue("home", str(exc)) from None
 
     @property
     def tcp_port(self) -> int:
@@ -147,7 +165,7 @@ def serve(config: PlantConfig, *, stop: threading.Event, session: Any = None) ->
     if config.duration_s is not None:
         overrides["duration_s"] = config.duration_s
     setup = load_setup(config.scenario, overrides=overrides)
-    home = home_for_instance(config.instance)
+    home = plant_home(config.instance, config.home)
     core = SimulatorCore(setup, vehicle_id=config.vehicle_id, seed=config.seed, home=home)
     parser = codec.Parser.create()
     try:
@@ -157,8 +175,9 @@ def serve(config: PlantConfig, *, stop: threading.Event, session: Any = None) ->
         return 1
     sink = _TruthSink(core, config, session)
     log.info(
-        "plant listening on tcp %s:%d (vehicle %d, scenario %s, run %d)",
+        "plant listening on tcp %s:%d (vehicle %d, scenario %s, run %d, home %.7f, %.7f, %.2f m)",
         config.host, config.tcp_port, config.vehicle_id, setup.scenario.name, core.run_id,
+        home.lat_deg, home.lon_deg, home.alt_m,
     )  # fmt: skip
     speed = None if config.speed == "max" else float(config.speed)
     # the hold runs at real time, or slower under --speed: one held tick per period of wall time
@@ -320,6 +339,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--host", default=sup, help="address to listen on (127.0.0.1)")
     parser.add_argument("--port", type=int, default=sup, help="TCP port (4560 + instance)")
     parser.add_argument(
+        "--home",
+        metavar="LAT,LON,ALT",
+        default=sup,
+        help="the vehicle's home: degrees, degrees, metres AMSL; write --home=LAT,... for a southern "
+        "latitude (default: PX4_HOME_LAT/LON/ALT if set, else PX4's Zürich, 5 m east per instance)",
+    )
+    parser.add_argument(
         "--speed",
         default=sup,
         type=speed_argument,
@@ -338,4 +364,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    return main(build_config(PlantConfig, args))
+    return main(with_environment_home(build_config(PlantConfig, args), os.environ))
+
+
+def with_environment_home(config: PlantConfig, environ: Any) -> PlantConfig:
+    """``config`` with PX4's PX4_HOME_LAT/LON/ALT as its home when none was given (--home, --config,
+    --set); a bad variable is a ConfigError (one line, exit 2)."""
+    if config.home is not None:
+        return config
+    try:
+        home = home_from_environment(environ)
+    except ValueError as exc:
+        raise ConfigError(f"bad home in the environment: {exc}") from None
+    return config if home is None else dataclasses.replace(config, home=home)

@@ -11,7 +11,7 @@
 Each kernel performs exactly the reference's IEEE operations in the same order: `dynamics.derivative`,
 `dynamics.rk4`, `dynamics.vertical_force`, `dynamics.touch_down`, `disturbances.make_profile` (its
 ``+ phase``, ``+ offset`` and ``* scale`` kept even where they are 0 or 1), `GustProcess`,
-`MassSchedule.mass_at`, `fast.compile_accel`, `SensorModel.imu`; Python's ``min``/``max`` are written as
+`MassSchedule.mass_at`, `reference.compile_accel`, `SensorModel.imu`; Python's ``min``/``max`` are written as
 the comparisons they make (NaN and −0.0 behave the same). Compiled with ``@njit(cache=True)`` and no
 ``fastmath``: LLVM neither reassociates nor fuses a multiply-add, ``sqrt`` is correctly rounded, and
 ``sin`` and ``**`` call the C library's ``sin`` and ``pow``, as CPython's ``math`` does. So the results
@@ -49,7 +49,6 @@ from quav_sitl.physics.sensors import (
     ISA_P0_HPA,
     ISA_T0_K,
     KELVIN,
-    ZURICH_FIELD_NED_GAUSS,
     ImuSample,
     SensorModel,
 )
@@ -394,7 +393,7 @@ def now(x, act, m, step, on_ground, sa):  # pragma: no cover - compiled
         return
     inv_m = 1.0 / mass
     n_rot = int(m[_M_NROT])
-    if n_rot > 0:  # fast.compile_accel: v̇ of dynamics.derivative
+    if n_rot > 0:  # reference.compile_accel: v̇ of dynamics.derivative
         ss = 0.0
         for i in range(n_rot):
             wi = x[N_BODY + i]
@@ -504,7 +503,7 @@ class CompiledSensorModel(SensorModel):
         gps_rate_hz: float,
         gravity_mps2: float = 9.81,
         home: GeoPoint = ZURICH,
-        field_ned_gauss: Vec3 = ZURICH_FIELD_NED_GAUSS,
+        field_ned_gauss: Vec3 | None = None,  # None: the field at the home
     ) -> None:
         super().__init__(
             noise, imu_rate_hz=imu_rate_hz, gps_rate_hz=gps_rate_hz, gravity_mps2=gravity_mps2, home=home,

@@ -2,10 +2,16 @@
 
 - accelerometer: specific force f = Rᵀ·(a + g·e3) in FRD (m/s²): (0, 0, −g) at rest, level;
 - gyro: body rates in FRD (rad/s);
-- magnetometer: a fixed Earth field at the home point in FRD (gauss);
-- barometer: ISA pressure (hPa) at the home altitude plus height, temperature (°C), and the pressure
-  altitude (m AMSL) computed back from the (noisy) pressure;
-- GPS: latitude/longitude (degE7), altitude (mm AMSL), NED velocity (cm/s).
+- magnetometer: the Earth's field at the home point (`quav_sitl.contracts.geomag`: the field PX4's own
+  world magnetic model gives there, so EKF2's declination and its strength/inclination checks agree
+  with it), rotated into FRD (gauss, as PX4's simulator_mavlink passes it on unscaled);
+- barometer: ISA pressure (hPa; PX4 multiplies by 100 for Pa) at the home altitude plus height,
+  temperature (°C, which PX4 also uses as the IMU's temperature), and the pressure altitude (m AMSL)
+  computed back from the (noisy) pressure (PX4 ignores it and computes its own from the pressure);
+- GPS: latitude/longitude (degE7), altitude (mm AMSL; PX4 uses it as both MSL and ellipsoid height),
+  NED velocity (cm/s; PX4 marks it valid on every fix), ground speed, course over ground (cdeg, 65535
+  when standing still), eph/epv (cm), a 3D fix and 10 satellites (EKF2 needs fix ≥ 3, ≥ 6 satellites,
+  eph ≤ 3 m and epv ≤ 5 m by default).
 
 Noise (profile ``realistic``, the shape of PX4's Gazebo plugins): white noise of density σ_d (σ_d·√f
 per sample at rate f) plus a bias that follows a first-order Gauss–Markov process (correlation time τ,
@@ -22,6 +28,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from quav_sitl.contracts import geomag
 from quav_sitl.contracts.frames import ZURICH, GeoPoint, enu_to_geodetic
 from quav_sitl.contracts.params import NoiseProfile, SensorNoise
 
@@ -36,13 +43,14 @@ ISA_EXPONENT = 5.255877  # g·M/(R·L)
 KELVIN = 273.15
 BLOCK = 250  # IMU noise is drawn for this many ticks at once
 
-# The Earth's field at Zürich (WMM, approximately 2025): 48.2 µT, inclination 63.3°, declination +3.2° E.
-_H = 0.482 * math.cos(math.radians(63.3))
-ZURICH_FIELD_NED_GAUSS: Vec3 = (
-    _H * math.cos(math.radians(3.2)),
-    _H * math.sin(math.radians(3.2)),
-    0.482 * math.sin(math.radians(63.3)),
-)
+# The Earth's field at PX4's default SITL home as PX4 looks it up (WMM-2020 on PX4's 10° grid): 0.481 G,
+# inclination 63.1°, declination +3.06° E.
+ZURICH_FIELD_NED_GAUSS: Vec3 = geomag.field_ned_gauss(ZURICH.lat_deg, ZURICH.lon_deg)
+
+
+def field_at(home: GeoPoint) -> Vec3:
+    """The Earth's field (NED, gauss) the magnetometer senses at ``home`` (PX4's lookup for that point)."""
+    return geomag.field_ned_gauss(home.lat_deg, home.lon_deg)
 
 
 def isa_pressure_hpa(alt_m: float) -> float:
@@ -107,11 +115,16 @@ class SensorModel:
         gps_rate_hz: float,
         gravity_mps2: float = 9.81,
         home: GeoPoint = ZURICH,
-        field_ned_gauss: Vec3 = ZURICH_FIELD_NED_GAUSS,
+        field_ned_gauss: Vec3 | None = None,
     ) -> None:
         self.noise = noise
         self.home = home
         self.gravity_mps2 = gravity_mps2
+        # the field at the home unless told otherwise: EKF2 looks the declination up for the GPS position
+        # and gates the measured strength (±0.2 G) and inclination against its table for that position
+        if field_ned_gauss is None:
+            field_ned_gauss = field_at(home)
+        self.field_ned_gauss: Vec3 = field_ned_gauss
         f = field_ned_gauss
         self.field_enu_gauss: Vec3 = (f[1], f[0], -f[2])
         dt = 1.0 / imu_rate_hz
@@ -247,15 +260,20 @@ class SensorModel:
             vn += g.velocity_sigma_mps * n[4]
             vu += g.velocity_sigma_mps * n[5]
         point = enu_to_geodetic(self.home, (px, py, pz))
-        speed = math.hypot(ve, vn)
-        cog = round(math.degrees(math.atan2(ve, vn)) * 100.0) % 36000 if speed > 0.05 else 65535
+        vel_ned_cm_s = (round(vn * 100.0), round(ve * 100.0), round(-vu * 100.0))
+        # ground speed and course from the velocity as sent (cm/s), so the three agree exactly. Course is
+        # the direction of motion in cdeg 0..35999; PX4 reads 65535 as unknown (NaN): standing still
+        speed_cm_s = math.hypot(vel_ned_cm_s[0], vel_ned_cm_s[1])
+        cog = 65535
+        if speed_cm_s > 5.0:
+            cog = round(math.degrees(math.atan2(vel_ned_cm_s[1], vel_ned_cm_s[0])) * 100.0) % 36000
         return GpsSample(
             t_us=t_us,
             lat_deg_e7=round(point.lat_deg * 1e7),
             lon_deg_e7=round(point.lon_deg * 1e7),
             alt_mm=round(point.alt_m * 1000.0),
-            vel_ned_cm_s=(round(vn * 100.0), round(ve * 100.0), round(-vu * 100.0)),
-            ground_speed_cm_s=round(speed * 100.0),
+            vel_ned_cm_s=vel_ned_cm_s,
+            ground_speed_cm_s=round(speed_cm_s),
             cog_cdeg=cog,
             eph_cm=max(1, round(100.0 * max(g.horizontal_sigma_m, 0.3))),
             epv_cm=max(1, round(100.0 * max(g.vertical_sigma_m, 0.4))),

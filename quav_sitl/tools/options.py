@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal, TypeVar
 
@@ -42,6 +44,81 @@ def home_for_instance(instance: int) -> GeoPoint:
     if instance == 0:
         return ZURICH
     return enu_to_geodetic(ZURICH, (SPAWN_SPACING_M * instance, 0.0, 0.0))
+
+
+# A home given by the user (`quav plant --home LAT,LON,ALT`, or PX4's PX4_HOME_LAT/LON/ALT environment
+# variables, which PX4's SITL scripts hand to the simulator) is that vehicle's home as given: the 5 m·i
+# spawn offset applies only to the default home, where every instance would otherwise sit on one point.
+HOME_ENV = ("PX4_HOME_LAT", "PX4_HOME_LON", "PX4_HOME_ALT")
+HOME_LAT_LIMIT_DEG = 85.0  # the locally flat ENU frame (frames.py) degenerates towards the poles
+HOME_ALT_RANGE_M = (-500.0, 9000.0)  # the ISA troposphere of the barometer model
+
+
+def parse_home(text: str) -> GeoPoint:
+    """``LAT,LON,ALT`` (degrees, degrees, metres AMSL) → a GeoPoint; ValueError with a one-line reason."""
+    parts = [p.strip() for p in str(text).split(",")]
+    if len(parts) != 3:
+        raise ValueError(f"expected LAT,LON,ALT (degrees, degrees, metres AMSL), got {text!r}")
+    values = []
+    for name, part in zip(("latitude", "longitude", "altitude"), parts, strict=True):
+        try:
+            value = float(part)
+        except ValueError:
+            raise ValueError(f"{name} {part!r} is not a number (expected LAT,LON,ALT)") from None
+        if not math.isfinite(value):
+            raise ValueError(f"{name} must be finite, got {part!r}")
+        values.append(value)
+    return check_home(GeoPoint(*values))
+
+
+def check_home(home: GeoPoint) -> GeoPoint:
+    """``home`` if it is a usable home, else ValueError naming the bad coordinate."""
+    lat, lon, alt = home.lat_deg, home.lon_deg, home.alt_m
+    if not all(math.isfinite(v) for v in (lat, lon, alt)):
+        raise ValueError(f"home coordinates must be finite, got {lat}, {lon}, {alt}")
+    if abs(lat) > HOME_LAT_LIMIT_DEG:
+        limit = HOME_LAT_LIMIT_DEG
+        raise ValueError(f"latitude {lat:g} is outside [-{limit:g}, {limit:g}] degrees")
+    if not -180.0 <= lon <= 180.0:
+        raise ValueError(f"longitude {lon:g} is outside [-180, 180] degrees")
+    lo, hi = HOME_ALT_RANGE_M
+    if not lo <= alt <= hi:
+        raise ValueError(f"altitude {alt:g} m is outside [{lo:g}, {hi:g}] m AMSL")
+    return home
+
+
+def home_from_environment(environ: Mapping[str, str]) -> str | None:
+    """The home PX4's environment variables name, as ``LAT,LON,ALT``, or None when none is set.
+
+    Each variable is taken on its own, as PX4's simulators do; one that is not set keeps Zürich's value
+    (PX4's default). A set variable that is not a number is a ValueError naming it.
+    """
+    given = {name: environ[name].strip() for name in HOME_ENV if environ.get(name, "").strip()}
+    if not given:
+        return None
+    values = []
+    for name, default in zip(HOME_ENV, (ZURICH.lat_deg, ZURICH.lon_deg, ZURICH.alt_m), strict=True):
+        text = given.get(name)
+        if text is None:
+            values.append(default)
+            continue
+        try:
+            value = float(text)
+        except ValueError:
+            raise ValueError(f"{name}={text!r} is not a number") from None
+        if not math.isfinite(value):
+            raise ValueError(f"{name}={text!r} is not finite")
+        values.append(value)
+    try:
+        check_home(GeoPoint(*values))
+    except ValueError as exc:
+        raise ValueError(f"{', '.join(f'{k}={v}' for k, v in given.items())}: {exc}") from None
+    return ",".join(repr(v) for v in values)
+
+
+def plant_home(instance: int, home: str | None = None) -> GeoPoint:
+    """Vehicle ``instance``'s home: the given ``LAT,LON,ALT`` as is, else `home_for_instance`."""
+    return home_for_instance(instance) if home is None else parse_home(home)
 
 
 def plant_port(instance: int, port: int | None = None) -> int:
