@@ -288,7 +288,7 @@ class _Probe:
 
 
 def _lookback(model: str | None) -> int:
-    from predictor_service.forecaster import default_model_dir
+    from predictor_service.predictor import default_model_dir
 
     card = Path(model) if model else default_model_dir()
     return int(json.loads((card / "card.json").read_text())["hyper_parameters"]["lookback"])
@@ -451,7 +451,7 @@ def _lead(tmp: Path, model: str | None, *, thresholds: Any) -> dict[str, Any]:
     transitions = [(a["t_s"], Transition(a["level"], a["peak_pred_m"], a["threshold_m"])) for a in alerts]
     crossing = replay.crossing_time_s(t, err, threshold_m=thresholds.warning_m, after_s=ramp_start_s)
     lead = replay.lead_time_s(t, err, transitions, threshold_m=thresholds.warning_m, after_s=ramp_start_s)
-    from predictor_service.forecaster import Predictor
+    from predictor_service.predictor import Predictor
 
     predictor_model = Predictor.load(model) if model else Predictor.load_default()
     from predictor_service.data import derive_features
@@ -494,7 +494,7 @@ def _steps(tmp: Path, model: str | None, *, thresholds: Any, runs: int = 10) -> 
     from predictor_service import replay
     from predictor_service.alerting import Thresholds
     from predictor_service.data import derive_features
-    from predictor_service.forecaster import Predictor
+    from predictor_service.predictor import Predictor
     from predictor_service.service import PredictorConfig
     from quav_sitl.contracts.recording import read_csv_recording
 
@@ -628,7 +628,9 @@ def _lockstep(tmp: Path, model: str | None, *, duration: float, with_predictor: 
 def main(*, model: str | None, latency_s: float, load_vehicles: int, lockstep_duration: float,
          skip: set[str], keep: str | None) -> dict[str, Any]:  # fmt: skip
     from predictor_service.alerting import Thresholds
+    from predictor_service.threads import configure_torch_threads
 
+    configure_torch_threads()  # the in-process replays, as `quav predictor` runs its model
     thresholds = Thresholds()
     result: dict[str, Any] = {
         "model": model or "default",

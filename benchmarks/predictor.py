@@ -39,9 +39,9 @@ def _latencies_ms(predictor: Any, *, batch: int, iterations: int) -> list[float]
 
 
 def _measure(directory: Path, *, iterations: int) -> dict[str, float]:
-    from predictor_service.forecaster import Predictor
+    from predictor_service.predictor import Predictor
 
-    predictor = Predictor.load(directory, threads=1)
+    predictor = Predictor.load(directory)
     one = _latencies_ms(predictor, batch=1, iterations=iterations)
     hundred = _latencies_ms(predictor, batch=100, iterations=max(20, iterations // 10))
     return {

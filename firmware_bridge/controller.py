@@ -26,7 +26,7 @@ from typing import Any
 from firmware_bridge.lockstep import link
 from quav_sitl.contracts import schema
 from quav_sitl.contracts.config import InvalidValue
-from quav_sitl.contracts.params import load_setup
+from quav_sitl.contracts.params import StateSource, load_setup
 from quav_sitl.contracts.recording import CsvRecordingWriter
 from quav_sitl.lockstep import codec
 from quav_sitl.tools.options import (
@@ -61,7 +61,7 @@ class ControllerConfig:
     scenario_overrides: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        if self.state_source not in ("estimate", "truth"):
+        if self.state_source not in tuple(StateSource):
             raise InvalidValue("state_source", f"must be 'estimate' or 'truth', got {self.state_source!r}")
         if self.instance < 0:
             raise InvalidValue("instance", f"must be >= 0, got {self.instance}")
@@ -206,12 +206,30 @@ def fly(config: ControllerConfig, *, stop: threading.Event, session: Any = None)
     return 0
 
 
+def compile_kernels(log: logging.Logger) -> str:
+    """Compile the controllers' kernels (or load them from numba's cache) and log how long it took:
+    before the process says it is alive or connects to the plant, never inside a control tick."""
+    from firmware_bridge.control import compiled
+
+    if compiled.is_compiled():  # the reference (QUAV_PHYSICS=reference, no numba) or already built
+        state = compiled.ensure_compiled()
+        log.info("controller's kernels: %s", state)
+        return state
+    log.info("compiling the controller's kernels (first start: a few seconds)")
+    started = time.monotonic()
+    state = compiled.ensure_compiled()
+    log.info("controller's kernels ready in %.2f s: %s", time.monotonic() - started, state)
+    return state
+
+
 def main(config: ControllerConfig, *, stop: threading.Event | None = None) -> int:
-    """`quav controller`: fly until SIGINT/SIGTERM, ``stop``, or a bound in the config."""
+    """`quav controller`: fly until SIGINT/SIGTERM, ``stop``, or a bound in the config. The kernels are
+    compiled first (`compile_kernels`), before the liveliness token and the plant's connection."""
     from quav_sitl.tools.process import EXIT_DEADLINE_S, setup_logging, stop_on_signals
 
     setup_logging(config.log_level, name="quav.controller")
     with stop_on_signals(stop, exit_deadline_s=EXIT_DEADLINE_S) as stopping:
+        compile_kernels(logging.getLogger("quav.controller"))
         if not config.publish_telemetry:
             return fly(config, stop=stopping)
         from quav_sitl.tools import zenoh_io
@@ -229,7 +247,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--controller", default=sup, help="smc, pid, se3 or package.module:Class (smc)")
     parser.add_argument(
         "--state-source",
-        choices=("estimate", "truth"),
+        choices=tuple(StateSource),
         default=sup,
         help="what the controller flies on (estimate)",
     )

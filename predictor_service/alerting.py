@@ -37,7 +37,7 @@ __all__ = [
     "FORECAST_DECIMALS",
     "AlertLevel",
     "AlertState",
-    "Forecaster",
+    "OnlineForecaster",
     "PushResult",
     "Thresholds",
     "Transition",
@@ -274,8 +274,9 @@ class VehicleWindow:
         return view
 
 
-class Forecaster(Protocol):
-    """What the service needs of a model (`forecaster.Predictor` is one)."""
+class OnlineForecaster(Protocol):
+    """What the service needs of a loaded model (`predictor.Predictor` is one); the training-time
+    contract is `trainable.TrainableForecaster`."""
 
     @property
     def lookback(self) -> int: ...
@@ -402,7 +403,7 @@ def rounded_forecasts(predictions: np.ndarray) -> np.ndarray:
     return np.round(np.asarray(predictions, dtype=np.float64), FORECAST_DECIMALS)
 
 
-def forecast_pending(tracker: VehicleTracker, model: Forecaster) -> list[VehicleForecast]:
+def forecast_pending(tracker: VehicleTracker, model: OnlineForecaster) -> list[VehicleForecast]:
     """Forecast every vehicle with a new sample and a full window in one batched `model.forecast` call."""
     ids, windows = tracker.pending_windows()
     if not ids:

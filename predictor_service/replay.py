@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from predictor_service.alerting import AlertState, Forecaster, Thresholds, Transition, rounded_forecasts
+from predictor_service.alerting import AlertState, OnlineForecaster, Thresholds, Transition, rounded_forecasts
 
 __all__ = ["ReplayResult", "crossing_time_s", "false_alerts", "lead_time_s", "replay"]
 
@@ -47,7 +47,7 @@ class ReplayResult:
 def replay(
     columns: Mapping[str, np.ndarray],
     t_s: np.ndarray,
-    model: Forecaster,
+    model: OnlineForecaster,
     *,
     thresholds: Thresholds,
     consecutive: int,

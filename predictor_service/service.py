@@ -64,9 +64,9 @@ def forecast_payload(
 class PredictorConfig:
     model_dir: str | None = None  # None: the packaged default model
     vehicles: tuple[int, ...] = ()  # empty: every vehicle
-    warning_m: float = 0.3
-    critical_m: float = 1.0
-    clear_m: float = 0.2
+    warning_m: float = Thresholds.warning_m  # the defaults of the one threshold type
+    critical_m: float = Thresholds.critical_m
+    clear_m: float = Thresholds.clear_m
     # per-vehicle overrides: {"2": {"warning_m": 0.5, ...}} ([vehicle_thresholds.2] in TOML)
     vehicle_thresholds: dict[str, Any] = field(default_factory=dict)
     consecutive: int = 3
@@ -131,11 +131,10 @@ def _vehicle_key(key: str) -> int:
 
 
 def _load_model(config: PredictorConfig) -> Any:
-    import torch
+    from predictor_service.predictor import Predictor
+    from predictor_service.threads import configure_torch_threads
 
-    from predictor_service.forecaster import Predictor
-
-    torch.set_num_threads(1)
+    configure_torch_threads()
     if config.model_dir is None:
         return Predictor.load_default()
     return Predictor.load(config.model_dir)

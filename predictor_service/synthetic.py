@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from quav_sitl.contracts import schema
+from quav_sitl.contracts.params import StateSource
 from quav_sitl.contracts.recording import CsvRecordingWriter
 
 __all__ = ["flight_error", "write_synthetic_dataset"]
@@ -72,7 +73,7 @@ def write_synthetic_dataset(
                 values: dict[str, object] = {
                     "vehicle": vehicle, "run_id": run, "seq": i, "t_s": float(t_s[i]), "t_us": int(t_us[i]),
                     "err_norm_m": float(norm[i]), "u1_n": float(u1[i]), "mass_hat_kg": float(mass_hat[i]),
-                    "armed": True, "mode": "AUTO.MISSION", "state_source": "estimate",
+                    "armed": True, "mode": "AUTO.MISSION", "state_source": StateSource.ESTIMATE,
                 }  # fmt: skip
                 for k in range(3):
                     values[f"pos_enu_m_{k}"] = float(pos[i, k])

@@ -152,11 +152,10 @@ class _Progress:
 
 def main(config: TrainConfig) -> int:
     """Run the pipeline; 0 on success, 1 on a data error (logged)."""
-    import torch
-
+    from predictor_service.threads import configure_torch_threads
     from quav_sitl.tools.process import setup_logging
 
-    torch.set_num_threads(1)
+    configure_torch_threads()
     log = setup_logging(config.log_level, name=_LOG_NAME)
     try:
         return _pipeline(config, log)
@@ -168,7 +167,8 @@ def main(config: TrainConfig) -> int:
 def _pipeline(config: TrainConfig, log: logging.Logger) -> int:
     from predictor_service import data, metrics
     from predictor_service.artifacts import save_artifact
-    from predictor_service.baselines import LinearAR, Lstm, Persistence, SearchedLstm
+    from predictor_service.baselines import LinearAR, Persistence
+    from predictor_service.lstm import Lstm, SearchedLstm
     from predictor_service.model import HyperParams
     from predictor_service.pso import PsoOptions, PsoResult
 
@@ -332,7 +332,7 @@ def _pipeline(config: TrainConfig, log: logging.Logger) -> int:
 def _search_space(config: TrainConfig, feature_sets: tuple[str, ...], base: Any) -> tuple[tuple, Any]:
     """The searched dimensions with the config's upper bounds; a dimension narrowed to one value is fixed
     in the returned base hyper-parameters instead."""
-    from predictor_service.baselines import default_space
+    from predictor_service.lstm import default_space
 
     space = []
     fixed: dict[str, int] = {}
@@ -350,7 +350,9 @@ def _score(
 ) -> tuple[dict[str, Any], dict[str, Any]]:
     """Fit ``model`` on the split's training part; its report entry and its train/test forecasts."""
     from predictor_service import metrics
-    from predictor_service.baselines import LinearAR, Lstm, evaluate
+    from predictor_service.baselines import LinearAR
+    from predictor_service.lstm import Lstm
+    from predictor_service.trainable import evaluate
 
     t0 = clock()
     model.fit(split.train, horizon=horizon)

@@ -35,7 +35,8 @@ from predictor_service.alerting import (
     feature_reader,
     forecast_pending,
 )
-from predictor_service.forecaster import Predictor
+from predictor_service.predictor import Predictor
+from predictor_service.threads import configure_torch_threads
 from quav_sitl.contracts import schema
 from quav_sitl.contracts.params import load_setup
 
@@ -45,6 +46,7 @@ THRESHOLDS = Thresholds(warning_m=0.3, critical_m=1.0, clear_m=0.2)
 
 @pytest.fixture(scope="module")
 def model() -> Predictor:
+    configure_torch_threads()  # as `quav predictor` runs it
     return Predictor.load_default()
 
 

@@ -45,21 +45,6 @@ def test_each_subcommand_help_explains_itself(name: str, capsys: pytest.CaptureF
     assert "--config FILE.toml" in out and "--set KEY=VALUE" in out
     command = next(c for c in cli.SUBCOMMANDS if c.name == name)
     assert command.description.split()[0] in out
-    if command.module is None:
-        assert f"Status: not implemented yet (issue {command.issue})." in out
-
-
-def test_an_unimplemented_subcommand_says_so_and_exits_2(
-    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
-) -> None:
-    """Every subcommand of docs/design.md §9 has a module now; the mechanism stays for new ones."""
-    future = cli.Subcommand("fly", "a future command", "Fly somewhere.", None, 42)
-    monkeypatch.setattr(cli, "SUBCOMMANDS", (*cli.SUBCOMMANDS, future))
-    assert cli.main(["fly"]) == 2
-    assert capsys.readouterr().err == "quav fly: not implemented yet (issue 42)\n"
-    with pytest.raises(SystemExit):
-        cli.main(["fly", "--help"])
-    assert "Status: not implemented yet (issue 42)." in capsys.readouterr().out
 
 
 def test_no_arguments_prints_help_and_exits_2(capsys: pytest.CaptureFixture[str]) -> None:

@@ -190,13 +190,10 @@ def has_option(name: str, flag: str) -> bool:
     return any(flag in action.option_strings for action in subcommand_parser(name)._actions)
 
 
-def parse(argv: list[str], *, keep_gcs: bool = False) -> Any:
-    """The process config `quav ARGV` builds. Until the controller has --gcs (being added), its
-    --gcs options are left out here, unless ``keep_gcs`` (test_the_controller_takes_gcs)."""
+def parse(argv: list[str]) -> Any:
+    """The process config `quav ARGV` builds (an unknown option or value fails the test)."""
     name = argv[0]
     parser = subcommand_parser(name)
-    if name == "controller" and not keep_gcs and not has_option(name, "--gcs"):
-        argv = [a for k, a in enumerate(argv) if a != "--gcs" and (k == 0 or argv[k - 1] != "--gcs")]
     known = {flag for action in parser._actions for flag in action.option_strings}
     for word in argv[1:]:
         if word.startswith("--"):  # spelled out: argparse would also take an abbreviation
@@ -302,13 +299,18 @@ def test_vehicles_plants_and_controllers(compose: dict[str, Any], stub_path: Pat
 
 
 def test_the_controller_takes_gcs(compose: dict[str, Any], stub_path: Path) -> None:
-    if not has_option("controller", "--gcs"):
-        pytest.xfail("controller --gcs not landed yet")
-    for service in quav_services(compose).values():
+    assert has_option("controller", "--gcs"), "quav controller has no --gcs option"
+    controllers = 0
+    for name, service in quav_services(compose).items():
         argv = container_argv(service, stub_path)
-        if argv[0] == "controller":
-            assert "--gcs" in argv
-            parse(argv, keep_gcs=True)
+        if argv[0] != "controller":
+            continue
+        controllers += 1
+        gcs = gcs_values(argv)
+        assert gcs, f"{name}: no --gcs in {argv}"
+        config = parse(argv)
+        assert list(config.gcs) == gcs and list(config.gcs_urls) == gcs, name
+    assert controllers >= 1, "no controller service"
 
 
 def test_extra_vehicles_are_behind_a_profile(compose: dict[str, Any]) -> None:

@@ -547,10 +547,8 @@ def test_position_times_out_without_gps() -> None:
 
 
 class EstimatorLink:
-    """A `firmware_bridge.harness.simulate.StateLink` that flies the controller on the estimator (the plant's
-    sensors through the HIL_SENSOR/HIL_GPS field types), logging the estimator's errors against truth."""
-
-    state_source = "estimate"
+    """Flies the controller on the estimator (the plant's sensors through the HIL_SENSOR/HIL_GPS field
+    types), logging the estimator's errors against truth."""
 
     def __init__(self, *, calibrated: bool, t0_s: float) -> None:
         self.calibrated = calibrated
@@ -572,8 +570,34 @@ class EstimatorLink:
         return VehicleState(plant.t_us / 1e6, out.pos_enu_m, out.vel_enu_mps, out.euler_rad, out.euler_rate_rad_s,
                             out.omega_body_rad_s, armed=armed, on_ground=state.on_ground)  # fmt: skip
 
-    def actuate(self, controls: tuple[float, ...]) -> tuple[float, ...]:
-        return controls
+
+def fly_on(link: EstimatorLink, scenario: str) -> tuple[np.ndarray, np.ndarray]:
+    """Fly ``scenario``'s own trajectory with the SMC, allocation and rotor path in process, the controller
+    seeing the vehicle through ``link``; the time and reference of every control tick."""
+    from firmware_bridge.control import make_controller
+    from firmware_bridge.control.allocation import Allocator
+    from firmware_bridge.trajectories import from_params
+    from quav_sitl.physics import rotor_command_from_controls
+
+    setup = load_setup(scenario)
+    sc, vehicle = setup.scenario, setup.vehicle
+    rate = sc.rates.control_hz
+    ctrl = make_controller("smc", gains=setup.gains, vehicle=vehicle, rate_hz=rate, mode=sc.mode)
+    ctrl.reset()
+    plant, traj, allocator = Plant(setup), from_params(sc.reference), Allocator(vehicle)
+    armed, off = sc.autostart, (0.0,) * len(vehicle.rotors)
+    t, ref = [], []
+    st = plant.state
+    for _ in range(round(sc.duration_s * rate)):
+        state = link.observe(plant, st, armed=armed)
+        r = traj.sample(state.t_s)
+        cmd = ctrl.update(state, r)
+        controls = allocator.allocate(cmd.u1_n, cmd.torque_flu_nm).controls if armed else off
+        t.append(plant.t_s)
+        ref.append(r.pos_enu_m)
+        st = plant.advance_tick(rotor_command_from_controls(vehicle, controls))
+        assert all(abs(v) < 1.0e6 for v in st.pos_enu_m), f"diverged at t = {plant.t_s:.3f} s"
+    return np.array(t), np.array(ref)
 
 
 @pytest.mark.slow
@@ -582,13 +606,9 @@ def test_sitl_time_varying_flown_on_the_estimator(calibrated: bool) -> None:
     """`sitl-time-varying` (rotors, eqs. 62–63 disturbances, mass 3.5 → 1.8 → 0.9 kg, realistic noise) flown
     in closed loop by the SMC on this estimator: the estimator's errors (10–60 s) and the true tracking
     error (truth vs reference, excluding the first 5 s and the 5 s after each mass step)."""
-    from firmware_bridge.harness.simulate import run_setup
-
     link = EstimatorLink(calibrated=calibrated, t0_s=10.0)
-    result = run_setup(load_setup("sitl-time-varying"), controller="smc", link=link)
-    assert result.metadata["status"] == "completed"
+    t, ref = fly_on(link, "sitl-time-varying")
     err = link.log.rms()
-    t, ref = result.t_s, result.ref_enu_m
     true_pos = np.array(link.true_pos)
     assert true_pos.shape == ref.shape
     keep = (t >= 5.0) & ~((t >= 20.0) & (t < 25.0)) & ~((t >= 40.0) & (t < 45.0))

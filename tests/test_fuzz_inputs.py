@@ -452,7 +452,7 @@ BAD_SCENARIOS: list[tuple[dict[str, Any], str]] = [
     ({"mass__values_kg": ...}, "bad.toml: missing key 'mass.values_kg'"),
     (
         {"turbo": True},
-        "bad.toml: unknown key 'turbo' (expected one of: name, mode, vehicle, gains, noise, duration_s, rates, reference, mass, initial, disturbance, seed, autostart, alerts, description)",
+        "bad.toml: unknown key 'turbo' (expected one of: name, mode, vehicle, gains, noise, duration_s, rates, reference, mass, initial, disturbance, seed, autostart, description)",
     ),
     (
         {"rates__turbo_hz": 9},
@@ -461,7 +461,7 @@ BAD_SCENARIOS: list[tuple[dict[str, Any], str]] = [
     ({"rates": 250}, "bad.toml: key 'rates': must be a table, got integer"),
     (
         {"vehicle": "no-such-vehicle"},
-        "bad.toml: key 'vehicle': unknown vehicle 'no-such-vehicle' (shipped: paper-plus, px4-quadx)",
+        "bad.toml: key 'vehicle': unknown vehicle 'no-such-vehicle' (shipped: paper-plus, px4-iris, px4-quadx)",
     ),
     ({"gains": "absent.toml"}, "bad.toml: key 'gains': no such file "),
     ({"noise": 3}, "bad.toml: key 'noise': must be a string, got integer"),
@@ -503,15 +503,30 @@ def test_hand_picked_bad_vehicles_name_the_file_and_key(
     assert _load_bad(tmp_path, "vehicles", text.replace(old, new, 1)) == message
 
 
-def test_extreme_but_finite_vehicle_values_fail_cleanly(tmp_path: Path) -> None:
-    """Values whose products overflow (κ = c/b = inf, a rank test on infinities) are still config errors."""
+SINGULAR = (
+    "bad.toml: key 'rotors': the rotor layout is singular: thrust, roll, pitch and yaw are not independent"
+)
+EXTREME_VEHICLE_LINES = [  # (old, new, the ConfigError's message; None: the file loads)
+    ("drag_coeff_nm_per_rad2_s2 = 5.15025e-7", "drag_coeff_nm_per_rad2_s2 = 1e308", SINGULAR),  # κ = c/b = inf
+    ("thrust_coeff_n_per_rad2_s2 = 1.71675e-5", "thrust_coeff_n_per_rad2_s2 = 5e-324", SINGULAR),  # κ = inf
+    ("position_m = [0.5, 0.0, 0.0]", "position_m = [1e308, 1e308, 0.0]", SINGULAR),  # arm·b overflows
+    ("drag_coeff_nm_per_rad2_s2 = 5.15025e-7", "drag_coeff_nm_per_rad2_s2 = 1e-300", SINGULAR),  # no yaw authority
+    ("speed_max_rad_s = 1000.0", "speed_max_rad_s = 1e308", None),  # huge but nothing overflows at load
+    ("mass_kg = 3.5", "mass_kg = 1e300", None),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "message"), EXTREME_VEHICLE_LINES, ids=[n for _, n, _ in EXTREME_VEHICLE_LINES]
+)
+def test_extreme_but_finite_vehicle_values_fail_cleanly(
+    tmp_path: Path, old: str, new: str, message: str | None
+) -> None:
+    """Values whose products overflow (κ = c/b = inf, a rank test on infinities) are still config errors;
+    extreme values whose products stay finite load. Which one happens is held per case."""
     text = (DATA / "vehicles" / "paper-plus.toml").read_text()
-    for old, new in [
-        ("drag_coeff_nm_per_rad2_s2 = 5.15025e-7", "drag_coeff_nm_per_rad2_s2 = 1e308"),
-        ("thrust_coeff_n_per_rad2_s2 = 1.71675e-5", "thrust_coeff_n_per_rad2_s2 = 5e-324"),
-        ("position_m = [0.5, 0.0, 0.0]", "position_m = [1e308, 1e308, 0.0]"),
-    ]:
-        _load_bad(tmp_path, "vehicles", text.replace(old, new, 1))  # loads or a ConfigError; never raises
+    assert old in text
+    assert _load_bad(tmp_path, "vehicles", text.replace(old, new, 1)) == message
 
 
 @pytest.mark.parametrize(
@@ -647,7 +662,7 @@ def _weights(directory: Path, data: bytes) -> None:
 def _artifact_error(directory: Path) -> str | None:
     """None if the artifact loads, else the ArtifactError's message; any other exception fails."""
     from predictor_service.artifacts import ArtifactError
-    from predictor_service.forecaster import Predictor
+    from predictor_service.predictor import Predictor
 
     try:
         Predictor.load(directory)
@@ -679,8 +694,65 @@ def test_bit_flipped_weights_never_load_wrongly_or_raise_another_error(
     top = {"length": 7, "header": header - 1, "anywhere": len(raw) - 1}[where]
     for _ in range(data.draw(st.integers(1, 8))):
         raw[data.draw(st.integers(0, top))] ^= 1 << data.draw(st.integers(0, 7))
-    _weights(model_dir, bytes(raw))
-    _artifact_error(model_dir)
+    flipped = bytes(raw)
+    if flipped != DEFAULT_MODEL.joinpath("model.safetensors").read_bytes():  # (two flips may cancel)
+        shutil.copyfile(
+            DEFAULT_MODEL / "card.json", model_dir / "card.json"
+        )  # (the fixture outlives examples)
+        (model_dir / "model.safetensors").write_bytes(flipped)  # the card's sha256 is the original's
+        message = _artifact_error(model_dir)
+        assert message is not None and "sha256 differs from the card's" in message, message
+    _weights(model_dir, flipped)  # now the checksum passes: the weights' own checks decide
+    loaded = _loaded_state(model_dir)
+    if loaded is not None:  # it loaded: the net holds exactly the file's tensors, all finite
+        told = _decode_safetensors(flipped)
+        assert sorted(loaded) == sorted(told)
+        for key, (dtype, shape, data) in told.items():
+            assert loaded[key] == (dtype, shape, data), f"tensor '{key}' is not the file's"
+            assert np.isfinite(np.frombuffer(data, dtype=dtype)).all(), f"tensor '{key}' is not finite"
+
+
+_SAFETENSORS_DTYPES = {"F32": "<f4", "F64": "<f8", "F16": "<f2", "I64": "<i8", "I32": "<i4"}
+
+
+def _decode_safetensors(raw: bytes) -> dict[str, tuple[str, tuple[int, ...], bytes]]:
+    """What a safetensors file says, read independently of the product: name -> (dtype, shape, bytes)."""
+    n = struct.unpack("<Q", raw[:8])[0]
+    header = json.loads(raw[8 : 8 + n])
+    body = raw[8 + n :]
+    out = {}
+    for key, info in header.items():
+        if key == "__metadata__":
+            continue
+        start, end = info["data_offsets"]
+        dtype = np.dtype(_SAFETENSORS_DTYPES[info["dtype"]])
+        shape = tuple(info["shape"])
+        assert end - start == dtype.itemsize * math.prod(shape), (
+            f"{key}: the file's offsets and shape disagree"
+        )
+        out[key] = (dtype.str, shape, body[start:end])
+    return out
+
+
+def _loaded_state(directory: Path) -> dict[str, tuple[str, tuple[int, ...], bytes]] | None:
+    """The tensors of the net the product loads from `directory` (None if refused, as `_artifact_error`)."""
+    from predictor_service.artifacts import ArtifactError
+    from predictor_service.predictor import Predictor
+
+    try:
+        predictor = Predictor.load(directory)
+    except ArtifactError as error:
+        assert "\n" not in str(error) and str(directory) in str(error)
+        return None
+    state = {}
+    for key, tensor in predictor.net.state_dict().items():
+        array = tensor.detach().cpu().numpy()
+        state[key] = (
+            array.dtype.newbyteorder("<").str,
+            tuple(array.shape),
+            array.astype(array.dtype.newbyteorder("<")).tobytes(),
+        )
+    return state
 
 
 @FUZZ_FILES

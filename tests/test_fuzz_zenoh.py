@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import ast
 import json
+import logging
 import math
 import os
 import random
@@ -352,33 +353,63 @@ def test_predictor_logs_a_flood_of_distinct_schema_names_once(
     endpoint: str, session: zenoh.Session, tmp_path: Path
 ) -> None:
     """Rejections are counted by `SchemaError.kind`: 100 distinct schema names are one kind."""
-    warnings = _serve_in_process(
+    records = _serve_in_process(
         endpoint, session, lambda k: [_enc(telemetry(1, 9, k, schema=f"quav.fuzz/{i}")) for i in range(100)]
     )
-    assert len(warnings) <= 2, warnings[:5]
+    counts = _stopped_counters(records)
+    assert (
+        len(counts["malformed"]) == 1 and sum(counts["malformed"].values()) + counts["sub_dropped"] == 100
+    ), counts
+    assert len(_warnings(records)) <= 2, _warnings(records)[:5]
 
 
 @pytest.mark.slow
 def test_predictor_survives_a_valid_sample_beyond_float32(endpoint: str, session: zenoh.Session) -> None:
     """A schema-valid feature beyond float32 (the window's type) is refused on entry, not in the pass."""
     # the next samples of the same run, one beyond float32; the sentinel's window holds it
-    _serve_in_process(
+    records = _serve_in_process(
         endpoint,
         session,
         lambda k: [_enc(telemetry(1, 9, k + i, 1e39 if i == 2 else 0.05)) for i in range(5)],
-    )
+    )  # (it returns once the sentinel after the sample is forecast: the predictor is alive and serving)
+    counts = _stopped_counters(records)
+    assert counts == {
+        "malformed": {"quav.telemetry/1: a feature beyond float32": 1}, "sub_dropped": 0, "nonfinite": 0,
+        "failed_passes": 0,
+    }  # fmt: skip
+    warnings = _warnings(records)
+    assert len(warnings) == 1 and "a feature is beyond float32's range (1e+39)" in warnings[0], warnings
+
+
+def _warnings(records: list[logging.LogRecord]) -> list[str]:
+    return [r.getMessage() for r in records if r.levelno >= logging.WARNING]
+
+
+def _stopped_counters(records: list[logging.LogRecord]) -> dict[str, Any]:
+    """The counters of the predictor's last line, from the record's arguments (not its text)."""
+    stopped = [r for r in records if r.msg.startswith("predictor stopped after")]
+    assert len(stopped) == 1, [r.getMessage() for r in records]
+    args = stopped[0].args
+    assert isinstance(args, tuple) and len(args) == 9, args
+    _wall, _forecasts, _passes, _span, malformed, sub_dropped, _pub_dropped, nonfinite, failed = args
+    assert isinstance(malformed, dict), args
+    return {
+        "malformed": malformed,
+        "sub_dropped": sub_dropped,
+        "nonfinite": nonfinite,
+        "failed_passes": failed,
+    }
 
 
 def _serve_in_process(
     endpoint: str, session: zenoh.Session, payloads: Callable[[int], list[bytes]]
-) -> list[str]:
+) -> list[logging.LogRecord]:
     """`service.serve` (the predictor's loop) in a thread on a real session; publishes the readiness
     samples (run 9), then ``payloads(k)`` (k: the next sample number), then a sentinel (sample k + 10)
-    whose forecast must arrive; returns the warnings logged. Raises what the loop raised."""
-    import logging
-
+    whose forecast must arrive; returns the records logged (INFO and above), the loop's last line
+    (its counters) among them. Raises what the loop raised."""
     from predictor_service import service
-    from predictor_service.forecaster import Predictor
+    from predictor_service.predictor import Predictor
 
     model = Predictor.load_default()
     config = service.PredictorConfig(vehicles=(1,), consecutive=1, vehicle_timeout_s=60.0)
@@ -390,9 +421,11 @@ def _serve_in_process(
         def emit(self, record: logging.LogRecord) -> None:
             records.append(record)
 
-    handler = Keep(level=logging.WARNING)
+    handler = Keep(level=logging.INFO)
     log = logging.getLogger("quav.predictor")
     log.addHandler(handler)
+    level = log.level
+    log.setLevel(logging.INFO)
 
     def run() -> None:
         try:
@@ -428,7 +461,9 @@ def _serve_in_process(
         stop.set()
         thread.join(timeout=5)
         log.removeHandler(handler)
-    return [r.getMessage() for r in records]
+        log.setLevel(level)
+    assert not thread.is_alive(), "the predictor's loop did not stop"
+    return records
 
 
 # ---------------------------------------------------------------------------------------------------------

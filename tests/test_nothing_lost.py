@@ -157,7 +157,7 @@ def _publish_pairs(publishers: dict[str, zenoh.Publisher], vehicle: int, run_id:
     for k in ks:
         publishers["telemetry"].put(schema.encode(_telemetry(vehicle, run_id, k)))
         publishers["truth"].put(schema.encode(_truth(vehicle, run_id, k)))
-        time.sleep(0.002)
+        time.sleep(0.002)  # deliberate: the pacing above, not a wait
 
 
 def _sides(path: Path) -> tuple[list[int], list[int]]:
@@ -360,7 +360,9 @@ def test_plant_controller_and_tlog_after_sigterm_hold_everything_produced(
         procs.stop("controller", signal.SIGTERM)
         # the plant now waits for an answer that does not come: no more truth, nothing integrated
         procs.stop("plant", signal.SIGTERM)
-        time.sleep(0.2)  # let zenoh deliver what was already sent (more seen only strengthens the test)
+        # deliberate delay, not synchronisation: both processes have exited (everything is published);
+        # zenoh may still deliver some, and more seen only strengthens the assertions below
+        time.sleep(0.2)
         drain()
         datagrams = gcs.close()
 
@@ -557,7 +559,7 @@ def slow_write_array(member, array, **kwargs):  # the first member written, then
     if not paused:
         paused.append(True)
         print("writing", flush=True)
-        time.sleep(float(sys.argv[2]))
+        time.sleep(float(sys.argv[2]))  # deliberate: the pause mid-write under test
 
 np.lib.format.write_array = slow_write_array
 """

@@ -26,7 +26,7 @@ from quav_sitl.physics import (
     step,
 )
 from quav_sitl.physics.authority import authority, max_torque_scale
-from quav_sitl.physics.fast import compile_accel, compile_disturbance, compile_rk4
+from quav_sitl.physics.reference import compile_accel, compile_disturbance, compile_rk4
 from quav_sitl.physics.sensors import isa_pressure_hpa
 
 G = 9.81

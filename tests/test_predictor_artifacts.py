@@ -12,8 +12,8 @@ import torch
 
 from predictor_service.artifacts import ArtifactError, load_artifact, save_artifact
 from predictor_service.data import Series, WindowSet
-from predictor_service.forecaster import Predictor
 from predictor_service.model import HyperParams, predict, train_lstm
+from predictor_service.predictor import Predictor
 
 torch.set_num_threads(1)
 HP = HyperParams(hidden_size=8, num_layers=2, lookback=12, epochs=2, windows_per_epoch=64, features="err")
@@ -244,7 +244,7 @@ def test_the_default_model_ships_small_and_forecasts_out_of_the_box() -> None:
     """Issue 7 item 6: a fresh install forecasts with the packaged model (well under 1 MB)."""
     import numpy as np
 
-    from predictor_service.forecaster import default_model_dir
+    from predictor_service.predictor import default_model_dir
 
     folder = default_model_dir()
     size = sum(p.stat().st_size for p in folder.iterdir())

@@ -1,4 +1,4 @@
-"""One contract test over every Forecaster: persistence, linear AR, LSTM, PSO-LSTM, random-search LSTM."""
+"""One contract test over every TrainableForecaster: persistence, linear AR, LSTM, PSO-LSTM, random LSTM."""
 
 from __future__ import annotations
 
@@ -9,9 +9,11 @@ import pytest
 import torch
 
 from predictor_service import data
-from predictor_service.baselines import Forecaster, LinearAR, Lstm, Persistence, SearchedLstm, evaluate
+from predictor_service.baselines import LinearAR, Persistence
+from predictor_service.lstm import Lstm, SearchedLstm
 from predictor_service.model import HyperParams
 from predictor_service.pso import Dimension, PsoOptions
+from predictor_service.trainable import TrainableForecaster, evaluate
 
 torch.set_num_threads(1)
 HORIZON = 8
@@ -32,7 +34,7 @@ def _series() -> tuple[list[data.Series], list[data.Series]]:
     return train, test
 
 
-FACTORIES: dict[str, Callable[[], Forecaster]] = {
+FACTORIES: dict[str, Callable[[], TrainableForecaster]] = {
     "persistence": Persistence,
     "linear-ar": lambda: LinearAR(orders=(5, 10, 30)),
     "lstm": lambda: Lstm(TINY, seed=1),
@@ -58,7 +60,7 @@ def test_forecaster_contract(name: str) -> None:
         with pytest.raises(RuntimeError, match=r"predict\(\) before fit\(\)"):
             model.predict(np.zeros((1, 20, 1), dtype=np.float32))
     model.fit(train, horizon=HORIZON)
-    assert isinstance(model, Forecaster)  # (searched models know their lookback only once fitted)
+    assert isinstance(model, TrainableForecaster)  # (searched models know their lookback only once fitted)
     assert all(np.array_equal(a, s.target) for a, s in zip(snapshot, train, strict=True))  # inputs untouched
     assert 1 <= model.lookback <= data.MAX_LOOKBACK
     assert model.feature_columns[0] == data.TARGET

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from predictor_service import data
-from predictor_service.baselines import SearchedLstm
+from predictor_service.lstm import SearchedLstm
 from predictor_service.model import HyperParams
 from predictor_service.pso import Dimension, PsoOptions
 from predictor_service.synthetic import write_synthetic_dataset

@@ -460,7 +460,7 @@ def test_forecasts_are_never_negative_the_target_is_a_norm() -> None:
     """A window of a vehicle settling to zero error made the shipped model's linear head dip below 0."""
     import torch
 
-    from predictor_service.forecaster import Predictor
+    from predictor_service.predictor import Predictor
 
     predictor = Predictor.load_default()
     windows = np.zeros((2, predictor.lookback, len(predictor.features)))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -23,7 +24,41 @@ SCENARIO = "sitl-time-varying"
 _free_port = samples.free_port
 
 
-def _plant(port: int, *args: str) -> subprocess.Popen:
+class _Watched(subprocess.Popen):
+    """A process whose stderr a thread collects line by line, to wait for a log line (readiness)."""
+
+    def __init__(self, cmd: list[str]) -> None:
+        super().__init__(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        self.lines: list[str] = []
+        self.reader = threading.Thread(target=self._read, daemon=True)
+        self.reader.start()
+
+    def _read(self) -> None:
+        for line in self.stderr:  # type: ignore[union-attr]
+            self.lines.append(line)
+
+    def err(self) -> str:
+        return "".join(self.lines)
+
+    def wait_line(self, text: str, *, after: int = 0, timeout_s: float = 60) -> int:
+        """The index of the first line from ``after`` on that holds ``text``; fails if the process exits
+        first or after ``timeout_s``."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            for i in range(after, len(self.lines)):
+                if text in self.lines[i]:
+                    return i
+            if self.poll() is not None:
+                self.reader.join(timeout=5)
+                if any(text in line for line in self.lines[after:]):
+                    continue
+                raise AssertionError(f"exited with {self.returncode} before {text!r}: {self.err()[-2000:]}")
+            if time.monotonic() > deadline:
+                raise AssertionError(f"no {text!r} within {timeout_s:.0f} s: {self.err()[-2000:]}")
+            time.sleep(0.02)  # (the poll interval of this wait)
+
+
+def _plant(port: int, *args: str) -> _Watched:
     cmd = [
         sys.executable,
         "-m",
@@ -35,24 +70,27 @@ def _plant(port: int, *args: str) -> subprocess.Popen:
         SCENARIO,
         *args,
     ]
-    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return _Watched(cmd)
 
 
-def _controller(port: int, *args: str) -> subprocess.Popen:
+def _controller(port: int, *args: str) -> _Watched:
     cmd = [sys.executable, "-m", "firmware_bridge", "--port", str(port), "--no-telemetry", "--scenario", SCENARIO,
            *args]  # fmt: skip
-    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return _Watched(cmd)
 
 
-def _finish(*procs: subprocess.Popen, timeout: float = 60) -> list[str]:
+def _finish(*procs: _Watched, timeout: float = 60) -> list[str]:
     errs = []
     for proc in procs:
         try:
-            _, err = proc.communicate(timeout=timeout)
+            proc.wait(timeout=timeout)
         except subprocess.TimeoutExpired:
             proc.kill()
-            _, err = proc.communicate()
-            raise AssertionError(f"process did not finish: {err[-2000:]}") from None
+            proc.wait()
+            proc.reader.join(timeout=5)
+            raise AssertionError(f"process did not finish: {proc.err()[-2000:]}") from None
+        proc.reader.join(timeout=5)
+        err = proc.err()
         assert proc.returncode == 0, err[-2000:]
         errs.append(err)
     return errs
@@ -80,11 +118,11 @@ def test_sitl_equals_the_in_process_run_bit_for_bit(order: str, state_source: st
     ctrl_args = ("--duration", duration, "--state-source", state_source)
     if order == "plant-first":
         plant = _plant(port, *plant_args)
-        time.sleep(0.3)  # a delay in the start order, not synchronisation: the result must not depend on it
+        plant.wait_line("plant listening on tcp")
         ctrl = _controller(port, *ctrl_args)
     else:
         ctrl = _controller(port, *ctrl_args)
-        time.sleep(0.8)  # the controller retries until the plant listens
+        ctrl.wait_line("waiting for the plant on tcp")  # it retries until the plant listens
         plant = _plant(port, *plant_args)
     _finish(plant, ctrl)
     sitl = read_csv_recording(truth)
@@ -111,8 +149,9 @@ def test_controller_killed_mid_flight_then_a_new_one_resumes_and_holds(
         _wait_rows(truth, 100)  # 2 s of sim time flown
         first.send_signal(signal.SIGKILL)
         first.wait(timeout=10)
+        plant.wait_line("controller disconnected; waiting for a controller")
         flown = len(read_csv_recording(truth))
-        time.sleep(0.5)
+        time.sleep(0.5)  # deliberate: a window of wall time in which the plant must not fly on
         assert len(read_csv_recording(truth)) <= flown + 1  # the plant waits: no sim time without answers
         held_at = read_csv_recording(truth)
         second = _controller(port, "--state-source", state_source, "--duration", "8")
@@ -141,10 +180,12 @@ def test_plant_killed_then_restarted_controller_reconnects_and_reinitialises(tmp
     plant = _plant(port, "--record", str(truth1))
     try:
         _wait_rows(truth1, 50)
+        connected = ctrl.wait_line("connected to the plant")
         plant.send_signal(signal.SIGKILL)
         plant.wait(timeout=10)
-        time.sleep(0.5)
-        assert ctrl.poll() is None  # the controller waits, it does not die
+        gone = ctrl.wait_line("the plant went away; reconnecting", after=connected)
+        ctrl.wait_line("waiting for the plant on tcp", after=gone)  # it retries: it waits, it does not die
+        assert ctrl.poll() is None
         plant = _plant(port, "--duration", "3", "--record", str(truth2))
         _finish(plant)
     finally:
@@ -195,7 +236,7 @@ def test_a_slow_first_answer_leaves_the_flight_bit_for_bit_the_in_process_run(
     def slow_first_answer(self: FlightSoftware, msg):  # type: ignore[no-untyped-def]
         if msg.get_msgId() == codec.MSG_HIL_SENSOR and not delayed:
             delayed.append(msg.time_usec)
-            time.sleep(0.5)  # ~125 ticks of the plant's real-time hold go by
+            time.sleep(0.5)  # deliberate, the late answer under test: ~125 ticks of the real-time hold go by
         return original(self, msg)
 
     monkeypatch.setattr(FlightSoftware, "handle", slow_first_answer)

@@ -194,7 +194,7 @@ def _flood(watch: _MavWatch, vehicle: int, seconds: float) -> int:
             sock.sendto(frame, address)
             sent += 1
         except OSError:
-            time.sleep(0.001)
+            time.sleep(0.001)  # deliberate: a back-off while the socket's buffer is full, no wait
     return sent
 
 
@@ -219,11 +219,17 @@ def test_soak(tmp_path: Path) -> None:
         )  # fmt: skip
         try:
             assert proc.stdout is not None
-            ready_deadline = time.monotonic() + 120
-            for line in proc.stdout:  # the status table comes once everything is ready
-                if line.startswith("  stop:") or time.monotonic() > ready_deadline:
-                    break
-            threading.Thread(target=lambda: [None for _ in proc.stdout or ()], daemon=True).start()
+            ready = threading.Event()
+
+            def read_stdout() -> None:  # the status table comes once everything is ready; then drain
+                for line in proc.stdout or ():
+                    if line.startswith("  stop:"):
+                        ready.set()
+
+            threading.Thread(target=read_stdout, daemon=True).start()
+            assert ready.wait(timeout=120), (
+                f"quav up not ready within 120 s: {stderr_path.read_text()[-3000:]}"
+            )
             children = _children(proc.pid)
             assert len(children) == 2 * VEHICLES + 2, children
             with zenoh_io.open_session(ZenohOptions(connect=(endpoint,))) as session:
@@ -256,8 +262,9 @@ def test_soak(tmp_path: Path) -> None:
                     if now >= next_fault:
                         faults.append(_inject(rng, proc.pid, watch, time.time()))
                         next_fault = time.time() + rng.uniform(3.0, 7.0)
-                    time.sleep(0.05)
-                time.sleep(8.0)  # let the last fault recover before judging the end state
+                    time.sleep(0.05)  # deliberate: the pace of this loop (memory samples, faults), no wait
+                last_fault = max((float(f["t"]) for f in faults), default=start)  # type: ignore[arg-type]
+                recovery_s = _wait_recovered(proc.pid, watch, truth, last_fault, timeout_s=90.0)
                 final_children = _children(proc.pid)
                 final_pos = dict(truth.last_pos)
                 done.set()
@@ -275,17 +282,47 @@ def test_soak(tmp_path: Path) -> None:
     log = stderr_path.read_text(errors="replace")
     stall_lines = [line for line in log.splitlines() if "lockstep stall" in line]
     summary = _summarise(faults, truth, watch, rss, stall_lines, final_children, final_pos, code, log)
+    summary["recovery_s_after_last_fault"] = None if recovery_s is None else round(recovery_s, 2)
     text = json.dumps(summary, indent=1)
     print(text)
     if os.environ.get("QUAV_SOAK_OUT"):
         Path(os.environ["QUAV_SOAK_OUT"]).write_text(text + "\n")
     assert code == 0, log[-3000:]
+    assert recovery_s is not None, "the stack did not recover from the last fault within 90 s"
     assert len(final_children) == 2 * VEHICLES + 2, final_children
     assert summary["stalls_outside_outages"] == [], summary["stalls_outside_outages"]
     assert summary["rss_over_limit"] == [], summary["rss_over_limit"]
     assert not [v for v, pos in final_pos.items() if not pos[2] > 0.5], final_pos  # every vehicle flying
     lags = summary["s_since_last_attitude_at_summary"]
     assert all(lag is not None and lag < 15.0 for lag in lags.values()), lags  # no vehicle stuck at the end
+
+
+def _wait_recovered(
+    up_pid: int, watch: _MavWatch, truth: _Truth, since: float, *, timeout_s: float
+) -> float | None:
+    """Wait until the stack is back after a fault at wall time ``since`` (time.time()): all children up,
+    every vehicle's sim time advancing on MAVLink after ``since`` and its truth arriving on zenoh after
+    ``since``, above 0.5 m. The seconds that took from ``since``, or None after ``timeout_s``."""
+    vehicles = [FIRST + k + 1 for k in range(VEHICLES)]
+
+    def recovered() -> bool:
+        if len(_children(up_pid)) != 2 * VEHICLES + 2:
+            return False
+        with watch.lock:
+            sims = {v: [sim for wall, sim in watch.series[v] if wall > since] for v in vehicles}
+        if not all(len(set(s)) >= 2 for s in sims.values()):  # flying: the sim time advances
+            return False
+        with truth.lock:
+            fresh = all(truth.samples.get(v) and truth.samples[v][-1][0] > since for v in vehicles)
+            high = all(truth.last_pos.get(v, [0.0, 0.0, 0.0])[2] > 0.5 for v in vehicles)
+        return bool(fresh and high)
+
+    deadline = time.monotonic() + timeout_s
+    while not recovered():
+        if time.monotonic() > deadline:
+            return None
+        time.sleep(0.1)  # (the poll interval of this wait)
+    return time.time() - since
 
 
 def _inject(rng: random.Random, up_pid: int, watch: _MavWatch, now: float) -> dict[str, object]:

@@ -93,9 +93,10 @@ def _options(role: str | None, endpoint: str) -> zenoh_io.ZenohOptions:
     return build_config(RecordConfig, args).zenoh
 
 
-def _exchange(endpoint: str, roles: dict[str, str | None]) -> dict[str, list[bytes]]:
+def _exchange(endpoint: str, roles: dict[str, str | None], *, acl: bool) -> dict[str, list[bytes]]:
     """The controller and the observer each publish ROUNDS telemetry samples and the predictor one alert
-    a round; returns what the predictor's and the observer's subscribers received, by subscriber."""
+    a round; returns what the predictor's and the observer's subscribers received, by subscriber, once
+    everything that ``acl`` (the router's access control on or off) lets through has arrived."""
     sessions = {name: zenoh_io.open_session(_options(role, endpoint)) for name, role in roles.items()}
     try:
         for name, session in sessions.items():
@@ -117,7 +118,7 @@ def _exchange(endpoint: str, roles: dict[str, str | None]) -> dict[str, list[byt
         def ready() -> bool:
             controller.put(b"warm-up")
             alerts.put(b"warm-up")
-            time.sleep(0.02)
+            time.sleep(0.02)  # (the poll interval of this wait)
             take()
             return b"warm-up" in got["predictor"] and b"warm-up" in got["observer alerts"]
 
@@ -126,11 +127,27 @@ def _exchange(endpoint: str, roles: dict[str, str | None]) -> dict[str, list[byt
             observer.put(f"observer {k}".encode())
             controller.put(f"controller {k}".encode())
             alerts.put(f"alert {k}".encode())
-            time.sleep(0.01)
+            time.sleep(0.01)  # deliberate: the pace of the rounds, not a wait
         last = f"controller {ROUNDS - 1}".encode()
         _wait_until(lambda: take() or last in got["predictor"], "the controller's last sample")
-        time.sleep(0.3)  # grace for the observer's samples, which travel on another link
-        take()
+        # a sentinel alert, sent once the controller's last sample has passed the router: a controller
+        # sample the router let through to the observer went down the observer's link before it
+        alerts.put(b"sentinel")
+
+        def delivered() -> bool:
+            take()
+            want = [
+                (got["observer alerts"].count(b"sentinel"), 1),
+                (len(_of(got["observer"], "observer ")), ROUNDS),
+            ]
+            if not acl:  # and what access control would deny
+                want += [
+                    (len(_of(got["predictor"], "observer ")), ROUNDS),
+                    (len(_of(got["observer"], "controller ")), ROUNDS),
+                ]
+            return all(n >= expected for n, expected in want)
+
+        _wait_until(delivered, "the sentinel alert and the observer's samples")
         # liveliness (readiness in `quav up`): the controller's token, as the predictor and observer see it
         zenoh_io.declare_liveliness_token(sessions["controller"], zenoh_io.alive_key(1, "controller"))
         alive = {"predictor": [], "observer": []}
@@ -157,7 +174,7 @@ ROLES = {"controller": "controller", "predictor": "predictor", "observer": "obse
 
 
 def test_access_control_lets_each_role_through_only_what_it_needs(acl_router: str) -> None:
-    got = _exchange(acl_router, ROLES)
+    got = _exchange(acl_router, ROLES, acl=True)
     assert len(_of(got["predictor"], "controller ")) == ROUNDS  # allowed: controller → predictor
     assert _of(got["predictor"], "observer ") == []  # denied: the observer's publication
     # denied: the observer's subscription to telemetry (it hears only its own samples, which zenoh
@@ -176,7 +193,7 @@ def test_access_control_refuses_a_client_without_credentials(acl_router: str) ->
 
 
 def test_without_the_router_config_everything_reaches_everyone(open_router: str) -> None:
-    got = _exchange(open_router, {name: None for name in ROLES})
+    got = _exchange(open_router, {name: None for name in ROLES}, acl=False)
     assert len(_of(got["predictor"], "controller ")) == ROUNDS
     assert len(_of(got["predictor"], "observer ")) == ROUNDS
     assert len(_of(got["observer"], "controller ")) == ROUNDS
@@ -210,7 +227,7 @@ def test_the_up_identity_sees_liveliness_tokens_and_no_telemetry(acl_router: str
 
         def predictor_heard_the_last() -> bool:
             publisher.put(b"sample")
-            time.sleep(0.02)
+            time.sleep(0.02)  # (the poll interval of this wait)
             heard.extend(sample.payload.to_bytes() for sample in predictor_hears.drain())
             return len(heard) >= ROUNDS
 
@@ -251,7 +268,7 @@ def test_a_quav_process_joins_with_its_role_file(acl_router: str, tmp_path: Path
                 payload = schema.encode(_telemetry(k))
                 publisher.put(payload)
                 k += 1
-                time.sleep(0.01)
+                time.sleep(0.01)  # (the poll interval of this wait: one sample a poll)
                 return recorder.poll() == 0
 
             _wait_until(recorded, "quav record to take 20 samples")

@@ -7,6 +7,7 @@
 from __future__ import annotations
 
 import importlib
+import sys
 
 from firmware_bridge.control.protocol import (
     ControlCommand,
@@ -14,7 +15,7 @@ from firmware_bridge.control.protocol import (
     ReferencePoint,
     VehicleState,
 )
-from quav_sitl.contracts.params import ControllerGains, Mode, Vehicle
+from quav_sitl.contracts.params import ControllerGains, FidelityMode, Vehicle
 
 BUILTIN = ("smc", "pid", "se3")
 
@@ -55,10 +56,17 @@ def controller_class(spec: str) -> type:
 
 
 def make_controller(
-    spec: str, *, gains: ControllerGains, vehicle: Vehicle, rate_hz: int, mode: Mode
+    spec: str, *, gains: ControllerGains, vehicle: Vehicle, rate_hz: int, mode: FidelityMode
 ) -> Controller:
-    """Build a controller and check it against the `Controller` Protocol."""
+    """Build a controller and check it against the `Controller` Protocol.
+
+    A controller whose code imported the differentiator gets its compiled loop built here
+    (`compiled.ensure_compiled`, or loaded from numba's cache), so that its first tick never compiles."""
     cls = controller_class(spec)
+    if "firmware_bridge.control.differentiator" in sys.modules:
+        from firmware_bridge.control import compiled
+
+        compiled.ensure_compiled()
     try:
         ctrl = cls(gains=gains, vehicle=vehicle, rate_hz=rate_hz, mode=mode)
     except TypeError as exc:

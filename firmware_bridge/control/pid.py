@@ -35,7 +35,7 @@ from firmware_bridge.control.protocol import (
     ReferencePoint,
     VehicleState,
 )
-from quav_sitl.contracts.params import ControllerGains, Mode, Vehicle
+from quav_sitl.contracts.params import ControllerGains, FidelityMode, Vehicle
 
 ACC_FILTER_S = 0.02  # time constant of the measured-acceleration low-pass (D term)
 
@@ -44,7 +44,12 @@ class CascadedPid(FiniteInputsGuard):
     name = "pid"
 
     def __init__(
-        self, *, gains: ControllerGains, vehicle: Vehicle, rate_hz: int, mode: Mode = "paper"
+        self,
+        *,
+        gains: ControllerGains,
+        vehicle: Vehicle,
+        rate_hz: int,
+        mode: FidelityMode = FidelityMode.PAPER,
     ) -> None:
         self.gains = gains.pid
         self.dt_s = 1.0 / rate_hz

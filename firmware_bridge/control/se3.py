@@ -35,14 +35,19 @@ from firmware_bridge.control.protocol import (
     ReferencePoint,
     VehicleState,
 )
-from quav_sitl.contracts.params import ControllerGains, Mode, Vehicle
+from quav_sitl.contracts.params import ControllerGains, FidelityMode, Vehicle
 
 
 class GeometricSe3(FiniteInputsGuard):
     name = "se3"
 
     def __init__(
-        self, *, gains: ControllerGains, vehicle: Vehicle, rate_hz: int, mode: Mode = "paper"
+        self,
+        *,
+        gains: ControllerGains,
+        vehicle: Vehicle,
+        rate_hz: int,
+        mode: FidelityMode = FidelityMode.PAPER,
     ) -> None:
         self.gains = gains.se3
         self.dt_s = 1.0 / rate_hz

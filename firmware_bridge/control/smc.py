@@ -33,7 +33,7 @@ from firmware_bridge.control.protocol import (
     Vec3,
     VehicleState,
 )
-from quav_sitl.contracts.params import ControllerGains, Mode, SmcGains, Vehicle
+from quav_sitl.contracts.params import ControllerGains, FidelityMode, SmcGains, Vehicle
 
 
 def _clip(x: float, lo: float, hi: float) -> float:
@@ -212,7 +212,12 @@ class SlidingModeController(FiniteInputsGuard):
     name = "smc"
 
     def __init__(
-        self, *, gains: ControllerGains, vehicle: Vehicle, rate_hz: int, mode: Mode = "paper"
+        self,
+        *,
+        gains: ControllerGains,
+        vehicle: Vehicle,
+        rate_hz: int,
+        mode: FidelityMode = FidelityMode.PAPER,
     ) -> None:
         self.gains = gains.smc
         self.dt_s = 1.0 / rate_hz

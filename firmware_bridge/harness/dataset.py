@@ -64,11 +64,13 @@ from quav_sitl.contracts.config import ConfigError, InvalidValue
 from quav_sitl.contracts.params import (
     ConstantDisturbance,
     Disturbance,
+    FidelityMode,
     GustDisturbance,
     NoDisturbance,
     RampDisturbance,
     Setup,
     SinusoidDisturbance,
+    StateSource,
     load_setup,
 )
 from quav_sitl.contracts.recording import CsvRecordingWriter
@@ -79,7 +81,6 @@ from quav_sitl.tools.process import Interrupted, SignalGuard
 log = logging.getLogger("firmware_bridge.harness.dataset")
 
 DATASET_FORMAT = "quav.dataset/1"
-STATE_SOURCES = ("estimate", "truth")
 TWO_PI = 2.0 * math.pi
 
 
@@ -295,7 +296,7 @@ def fly_variant(
     *,
     run_id: int,
     controller: str = "smc",
-    state_source: str = "estimate",
+    state_source: str = StateSource.ESTIMATE,
     vehicle_id: int = 1,
 ) -> LoopbackRun:
     """Fly one variant through the loopback link."""
@@ -347,7 +348,7 @@ class DatasetConfig:
     out: str = ""
     runs: int = 1
     seed: int = 0
-    state_source: str = "estimate"
+    state_source: str = StateSource.ESTIMATE
     controller: str = "smc"
     duration_s: float | None = None  # default: each scenario's own
     first_run_id: int = 1
@@ -370,9 +371,9 @@ class DatasetConfig:
             raise InvalidValue("runs", f"must be >= 1, got {self.runs}")
         if not 0 <= self.seed < 2**63:
             raise InvalidValue("seed", f"must be in [0, 2**63), got {self.seed}")
-        if self.state_source not in STATE_SOURCES:
+        if self.state_source not in tuple(StateSource):
             raise InvalidValue(
-                "state_source", f"must be one of {', '.join(STATE_SOURCES)}, got '{self.state_source}'"
+                "state_source", f"must be one of {', '.join(StateSource)}, got '{self.state_source}'"
             )
         if self.duration_s is not None and not 0 < self.duration_s < math.inf:
             raise InvalidValue("duration_s", f"must be a finite number > 0, got {self.duration_s}")
@@ -396,7 +397,7 @@ def plan(config: DatasetConfig) -> list[Variant]:
     variants: list[Variant] = []
     for name, child in zip(config.scenarios, children, strict=True):
         mode = load_setup(name).scenario.mode
-        if mode != "realistic":
+        if mode != FidelityMode.REALISTIC:
             raise ConfigError(
                 f"scenario '{name}' is a {mode}-mode scenario; quav dataset flies realistic scenarios "
                 "(through the loopback MAVLink link)"
@@ -538,7 +539,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--seed", type=int, metavar="S", default=sup, help="seed of the variants (0)")
     parser.add_argument(
-        "--state-source", dest="state_source", choices=STATE_SOURCES, default=sup,
+        "--state-source", dest="state_source", choices=[s.value for s in StateSource], default=sup,
         help="what the controller sees: the estimator's output or the plant's truth (estimate)",
     )  # fmt: skip
     parser.add_argument("--controller", default=sup, help="smc, pid, se3 or package.module:Class (smc)")

@@ -14,7 +14,7 @@ import numpy as np
 from firmware_bridge.flight import FlightSoftware
 from firmware_bridge.harness.result import RunStatus, SimResult
 from firmware_bridge.lockstep.loopback import drive
-from quav_sitl.contracts.params import Setup
+from quav_sitl.contracts.params import Setup, StateSource
 from quav_sitl.lockstep.core import SimulatorCore
 
 
@@ -22,7 +22,7 @@ def run_realistic(
     setup: Setup,
     *,
     controller: str = "smc",
-    state_source: str = "estimate",
+    state_source: str = StateSource.ESTIMATE,
     duration_s: float | None = None,
     record_every: int = 1,
 ) -> Any:

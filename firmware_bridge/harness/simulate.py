@@ -5,15 +5,13 @@
 
 - `paper` mode (docs/design.md §4): ideal wrench (U1, τ_body), plant and controller at the scenario's rate
   (4 kHz), the exact float state handed straight to the controller.
-- `realistic` mode: rotors with the motor model, physics at ``physics_hz``, control at ``control_hz``;
-  the controller's wrench goes through `Allocator` to ``controls[i]`` in [0, 1] and back through the
-  plant's own `rotor_command_from_controls`, exactly the path of HIL_ACTUATOR_CONTROLS.
-
-The seam for the later loopback MAVLink link and estimator (docs/design.md §5) is `StateLink`: the harness
-only ever sees the vehicle through ``link.observe(plant)``. `TruthLink` (the only implementation so
-far) hands over the plant's truth; the loopback link will encode HIL_SENSOR / HIL_GPS /
-HIL_STATE_QUATERNION with pymavlink, decode them and run the estimator there, and the command path will
-encode/decode HIL_ACTUATOR_CONTROLS in ``link.command``.
+- `realistic` mode: rotors with the motor model, physics at ``physics_hz``, control at ``control_hz``.
+  A controller name with the scenario's own trajectory flies through the in-process MAVLink loopback
+  (`firmware_bridge.harness.realistic`, `firmware_bridge.lockstep.loopback`, docs/design.md §5): the
+  same bytes and estimator as SITL. A controller instance or an explicit trajectory flies the loop
+  below on the plant's truth (`state_from_plant`): the controller's wrench goes through `Allocator` to
+  ``controls[i]`` in [0, 1] and back through the plant's own `rotor_command_from_controls`, the path of
+  HIL_ACTUATOR_CONTROLS.
 
 Recording: every ``record_every``-th control tick (default: at most 500 Hz) one row of the telemetry
 columns (docs/design.md §6–7) plus ``true_*`` truth columns; saturation counts cover every tick.
@@ -28,7 +26,7 @@ import os
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 
@@ -40,7 +38,7 @@ from firmware_bridge.harness.result import VECTOR_COLUMNS, RunStatus, SimResult
 from firmware_bridge.trajectories import Trajectory, from_params
 from quav_sitl.contracts.config import ConfigError, overrides_to_mapping
 from quav_sitl.contracts.frames import quat_to_euler
-from quav_sitl.contracts.params import Setup, load_setup
+from quav_sitl.contracts.params import FidelityMode, Setup, StateSource, load_setup
 from quav_sitl.physics import Plant, PlantState, WrenchCommand, rotor_command_from_controls
 from quav_sitl.tools.options import build_config
 from quav_sitl.tools.process import Interrupted, SignalGuard
@@ -51,36 +49,7 @@ MAX_RECORD_HZ = 500
 DIVERGED_POS_M = 1.0e6
 
 
-# ------------------------------------------------------------------------------------- state seam
-
-
-class StateLink(Protocol):
-    """How the controller sees the vehicle (the seam for the loopback MAVLink link, docs/design.md §5)."""
-
-    state_source: str
-
-    def observe(self, plant: Plant, state: PlantState, *, armed: bool) -> VehicleState:
-        """What the controller sees at ``plant.t_us``; ``state`` is the plant's state at that time."""
-        ...
-
-    def actuate(self, controls: tuple[float, ...]) -> tuple[float, ...]:
-        """The ``controls[i]`` as the plant receives them (realistic mode)."""
-        ...
-
-
-class TruthLink:
-    """The plant's exact state, as floats (paper mode; realistic mode with truth state for now)."""
-
-    state_source = "truth"
-
-    def observe(self, plant: Plant, state: PlantState, *, armed: bool) -> VehicleState:
-        # SEAM (docs/design.md §5): the loopback link encodes HIL_SENSOR/HIL_GPS/HIL_STATE_QUATERNION here,
-        # decodes them and runs the estimator (or decodes truth) instead of reading `state` directly.
-        return state_from_plant(plant.t_us / 1e6, state, armed=armed)
-
-    def actuate(self, controls: tuple[float, ...]) -> tuple[float, ...]:
-        # SEAM: the loopback link encodes and decodes HIL_ACTUATOR_CONTROLS here (float32 controls).
-        return controls
+# ------------------------------------------------------------------------------------- the state
 
 
 def state_from_plant(t_s: float, st: PlantState, *, armed: bool = True) -> VehicleState:
@@ -107,15 +76,14 @@ def run_setup(
     controller: str | Controller = "smc",
     duration_s: float | None = None,
     record_every: int | None = None,
-    link: StateLink | None = None,
     trajectory: Trajectory | None = None,
-    state_source: str = "estimate",
+    state_source: str = StateSource.ESTIMATE,
 ) -> SimResult:
     """Fly ``setup`` in process; return the recording. ``controller`` is a name, an import path or an
     instance (then it must have been built for this setup's rate)."""
     sc = setup.scenario
     mode = sc.mode
-    if mode == "realistic" and link is None and trajectory is None and isinstance(controller, str):
+    if mode == FidelityMode.REALISTIC and trajectory is None and isinstance(controller, str):
         # docs/design.md §5: realistic runs pass through the same MAVLink encode/decode as SITL
         every = record_every if record_every is not None else 1
         return run_realistic(
@@ -140,9 +108,8 @@ def run_setup(
     ctrl.reset()
     plant = Plant(setup)
     traj = trajectory if trajectory is not None else from_params(sc.reference)
-    link = link if link is not None else TruthLink()
     vehicle = setup.vehicle
-    allocator = Allocator(vehicle) if mode == "realistic" else None
+    allocator = Allocator(vehicle) if mode == FidelityMode.REALISTIC else None
     n_rotors = len(vehicle.rotors) if allocator is not None else 0
     armed = sc.autostart
     rows: list[tuple[Any, ...]] = []
@@ -153,7 +120,7 @@ def run_setup(
     st = plant.state
     k = -1
     for k in range(n_ticks):
-        est = link.observe(plant, st, armed=armed)
+        est = state_from_plant(plant.t_us / 1e6, st, armed=armed)
         ref = traj.sample(est.t_s)
         cmd = ctrl.update(est, ref)
         if cmd.thrust_saturated:
@@ -168,7 +135,7 @@ def run_setup(
                 sat_alloc += 1
             if alloc.yaw_saturated:
                 sat_yaw += 1
-            pcmd = rotor_command_from_controls(vehicle, link.actuate(controls))  # HIL_ACTUATOR_CONTROLS
+            pcmd = rotor_command_from_controls(vehicle, controls)  # HIL_ACTUATOR_CONTROLS
         if k % record_every == 0:
             truth = plant.truth()
             p, r = est.pos_enu_m, ref.pos_enu_m
@@ -226,7 +193,7 @@ def run_setup(
         "duration_s": duration,
         "ticks": ticks_done,
         "status": status.value,
-        "state_source": link.state_source,
+        "state_source": StateSource.TRUTH,
         "saturated_ticks_controller": sat_ctrl,
         "saturated_ticks_allocation": sat_alloc,
         "saturated_ticks_yaw": sat_yaw,
@@ -247,7 +214,7 @@ def simulate(
     duration_s: float | None = None,
     record_every: int | None = None,
     out: str | os.PathLike[str] | None = None,
-    state_source: str = "estimate",
+    state_source: str = StateSource.ESTIMATE,
 ) -> SimResult:
     """Load ``scenario`` (a shipped name or a path) with ``--set``-style overrides (a nested mapping or
     ``"key=value"`` strings) and fly it; with ``out`` also write the run (``.npz`` or ``.csv``)."""
@@ -280,7 +247,7 @@ class SimulateConfig:
 
     scenario: str = "paper-time-varying"
     controller: str = "smc"
-    state_source: str = "estimate"  # realistic mode: fly on the estimator, or on ODOMETRY truth
+    state_source: str = StateSource.ESTIMATE  # realistic mode: fly on the estimator, or on ODOMETRY truth
     out: str | None = None
     duration_s: float | None = None
     record_every: int | None = None
@@ -350,7 +317,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenario", default=sup, help="scenario name or path (paper-time-varying)")
     parser.add_argument("--controller", default=sup, help="smc, pid, se3 or package.module:Class (smc)")
     parser.add_argument(
-        "--state-source", choices=("estimate", "truth"), default=sup,
+        "--state-source", choices=[s.value for s in StateSource], default=sup,
         help="realistic mode: what the controller flies on (estimate); paper mode hands over the exact state",
     )  # fmt: skip
     parser.add_argument("--out", default=sup, help="write the run to FILE.npz or FILE.csv")

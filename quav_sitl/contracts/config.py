@@ -10,7 +10,8 @@ Rules of the mapping (derived from the dataclass's type hints, checked once per 
   absent is an error (`missing key`);
 - ``float`` accepts TOML integers and floats (not booleans); ``int`` accepts integers only;
 - ``tuple[float, float, float]`` needs exactly three numbers, ``tuple[T, ...]`` any number of T;
-- ``Literal["a", "b"]`` accepts one of those strings; ``X | None`` accepts an absent key as None;
+- ``Literal["a", "b"]`` accepts one of those strings, and so does a string enum (`enum.StrEnum`), which
+  it becomes; ``X | None`` accepts an absent key as None;
 - ``dict[str, Any]`` is a free-form table, passed on to be validated by whoever reads it (a
   process config's scenario overrides);
 - a nested dataclass is a TOML table; a union of dataclasses that each have a ``kind: Literal[...]``
@@ -27,6 +28,7 @@ one (``10``, ``1.5``, ``true``, ``[1, 2]``, ``"text"``) and as a bare string oth
 from __future__ import annotations
 
 import dataclasses
+import enum
 import math
 import tomllib
 import types
@@ -106,6 +108,12 @@ def _convert(tp: Any, value: Any, *, source: str, key: str) -> Any:
             choices = ", ".join(repr(a) for a in args)
             raise _fail(source, key, f"must be one of {choices}, got {value!r}")
         return value
+    if isinstance(tp, type) and issubclass(tp, enum.StrEnum):
+        values = [member.value for member in tp]
+        if value not in values or not isinstance(value, str):
+            choices = ", ".join(repr(v) for v in values)
+            raise _fail(source, key, f"must be one of {choices}, got {value!r}")
+        return tp(value)
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise _fail(source, key, f"must be a number, got {_json_type(value)}")

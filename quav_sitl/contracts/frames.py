@@ -107,15 +107,6 @@ def quat_rotate_inverse(q: Quat, v: Vec3) -> Vec3:
     return quat_rotate(quat_conjugate(q), v)
 
 
-def quat_from_axis_angle(axis: Vec3, angle_rad: float) -> Quat:
-    """The rotation by ``angle_rad`` about ``axis`` (normalised here; a zero axis gives identity)."""
-    n = math.sqrt(axis[0] ** 2 + axis[1] ** 2 + axis[2] ** 2)
-    if n == 0.0:
-        return (1.0, 0.0, 0.0, 0.0)
-    s = math.sin(0.5 * angle_rad) / n
-    return (math.cos(0.5 * angle_rad), axis[0] * s, axis[1] * s, axis[2] * s)
-
-
 def quat_to_rotation(q: Quat) -> Mat3:
     """The rotation matrix of a unit quaternion, rows as tuples."""
     w, x, y, z = q

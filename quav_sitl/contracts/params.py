@@ -16,6 +16,7 @@ Frames: ENU world, FLU body (docs/design.md §2). Units are in the field names.
 
 from __future__ import annotations
 
+import enum
 import math
 from dataclasses import dataclass, field
 from importlib import resources
@@ -27,7 +28,22 @@ import numpy as np
 from quav_sitl.contracts.config import ConfigError, InvalidValue, from_mapping, merge, read_toml
 
 Vec3 = tuple[float, float, float]
-Mode = Literal["paper", "realistic"]
+
+
+class FidelityMode(enum.StrEnum):
+    """A scenario's fidelity (docs/design.md §4); equal to its string (``FidelityMode.PAPER == "paper"``)."""
+
+    PAPER = "paper"  # ideal wrench, the exact state handed to the controller
+    REALISTIC = "realistic"  # rotors, sensors, the estimator, MAVLink in between
+
+
+class StateSource(enum.StrEnum):
+    """What a realistic-mode controller flies on: the estimator's output or the plant's truth."""
+
+    ESTIMATE = "estimate"  # the estimator on HIL_SENSOR / HIL_GPS
+    TRUTH = "truth"  # the plant's truth (ODOMETRY, or the exact state in process)
+
+
 KINDS = ("vehicles", "gains", "noise", "scenarios")
 
 
@@ -570,25 +586,11 @@ Reference = SpiralReference | HoverReference | WaypointsReference
 
 
 @dataclass(frozen=True)
-class AlertThresholds:
-    """Thresholds on the predicted peak error (m); an alert clears below ``clear_m``."""
-
-    warning_m: float
-    critical_m: float
-    clear_m: float
-
-    def __post_init__(self) -> None:
-        _positive("clear_m", self.clear_m)
-        if not self.clear_m < self.warning_m < self.critical_m:
-            raise InvalidValue("warning_m", "thresholds must satisfy clear_m < warning_m < critical_m")
-
-
-@dataclass(frozen=True)
 class Scenario:
     """One run of the stack: what flies, against what, for how long (docs/design.md §4)."""
 
     name: str
-    mode: Mode
+    mode: FidelityMode
     vehicle: str  # a shipped vehicle name or a path (relative to the scenario file)
     gains: str
     noise: str
@@ -600,7 +602,6 @@ class Scenario:
     disturbance: Disturbances = field(default_factory=Disturbances)
     seed: int = 0
     autostart: bool = True  # arm and fly the reference at start; False: wait on the ground for commands
-    alerts: AlertThresholds | None = None
     description: str = ""
 
     def __post_init__(self) -> None:

@@ -44,6 +44,8 @@ from typing import Any, ClassVar, TypeVar, overload
 
 import orjson
 
+from quav_sitl.contracts.params import StateSource
+
 __all__ = [
     "SCHEMAS",
     "Alert",
@@ -385,7 +387,7 @@ class Telemetry(_Record):
     motor_cmd: tuple[float, ...] = _field(_Vector(0, 16, width=4))
     armed: bool = _field(_Bool())
     mode: str = _field(_Str(nonempty=True))
-    state_source: str = _field(_Str(choices=("estimate", "truth")))
+    state_source: str = _field(_Str(choices=tuple(s.value for s in StateSource)))
 
 
 @_checked

@@ -5,7 +5,7 @@
 - ``auto`` (the default): ``compiled`` when `quav_sitl.physics.compiled` imports (numba is installed and
   can cache), else ``reference`` with one warning in the log;
 - ``compiled``: the numba kernels (`compiled.py`); an error when they cannot be imported;
-- ``reference``: the pure-Python path (`fast.py`'s generated code, held bit for bit to `dynamics.py`).
+- ``reference``: the pure-Python path (`reference.py`'s generated code, held bit for bit to `dynamics.py`).
 
 Both give the same trajectory bit for bit (tests/test_physics_compiled.py), so the choice changes the
 speed, never a result. Processes started by the stack inherit ``QUAV_PHYSICS``.

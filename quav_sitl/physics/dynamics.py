@@ -14,7 +14,7 @@ ENU), ω (body FLU, rad/s), then the rotor speeds (rad/s) with rotor actuation.
 This module is the reference. `derivative` and `rk4` only use +, −, ×, ÷ and the ``sqrt`` passed in, in
 a fixed order, and work on floats or numpy rows alike. The fast paths perform exactly the same IEEE
 operations in the same order: `compiled.py` (numba kernels, `Plant`'s default when numba imports; tested
-bit for bit), `fast.py` (generated straight-line Python, `Plant`'s pure-Python path; tested bit for bit)
+bit for bit), `reference.py` (generated straight-line Python, `Plant`'s pure-Python path; tested bit for bit)
 and `batched.derivative_np` (numpy blocks, used by `BatchedPlant`; tested to 1e-12, in practice bit for
 bit). Change the physics here first, then mirror it there.
 
@@ -262,7 +262,7 @@ def step_vector(
 ) -> tuple[list[float], bool]:
     """One physics step on the packed vector (the scalar hot path of `step` and `Plant`).
 
-    ``fast`` is `fast.compile_rk4(model, post=True)`'s (airborne, grounded) pair (RK4, re-normalisation
+    ``fast`` is `reference.compile_rk4(model, post=True)`'s (airborne, grounded) pair (RK4, re-normalisation
     and clamp in one); None uses the reference `rk4` and the same post-processing in Python.
     """
     mass = model.mass_at(t_s)

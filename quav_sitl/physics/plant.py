@@ -5,7 +5,7 @@ noise state; its randomness comes from ``np.random.SeedSequence(seed).spawn(2)``
 sensors) unless the caller passes generators. No I/O, no clocks.
 
 Two implementations of the same arithmetic (`backend.py`): ``compiled`` runs a whole tick, and a sensor
-reading, in one numba call each (`compiled.py`); ``reference`` runs `fast.py`'s generated Python, itself
+reading, in one numba call each (`compiled.py`); ``reference`` runs `reference.py`'s generated Python, itself
 equal bit for bit to `dynamics.py`. They give the same trajectory bit for bit.
 """
 
@@ -22,7 +22,6 @@ from quav_sitl.contracts.params import Setup
 from quav_sitl.physics.backend import Backend, resolve
 from quav_sitl.physics.disturbances import GustProcess
 from quav_sitl.physics.dynamics import actuation_of, constants, step_vector, touch_down
-from quav_sitl.physics.fast import compile_accel, compile_disturbance, compile_rk4
 from quav_sitl.physics.model import (
     Actuation,
     Command,
@@ -34,6 +33,8 @@ from quav_sitl.physics.model import (
     initial_state,
     steady_voltage,
 )
+from quav_sitl.physics.plant_compiled import CompiledDriving
+from quav_sitl.physics.reference import compile_accel, compile_disturbance, compile_rk4
 from quav_sitl.physics.sensors import GpsSample, ImuSample, SensorModel
 
 Vec3 = tuple[float, float, float]
@@ -58,7 +59,7 @@ class Truth:
     on_ground: bool
 
 
-class Plant:
+class Plant(CompiledDriving):
     """One vehicle's plant for a `Setup`.
 
     >>> plant = Plant(load_setup("hover"), seed=1)
@@ -92,7 +93,7 @@ class Plant:
         self._rotors = self.model.actuation == "rotors"
         self._n_act = self.model.n_rotors
         self._vmax = self.model.voltage_max_v
-        if kernels is None:  # the reference's generated straight-line Python (fast.py)
+        if kernels is None:  # the reference's generated straight-line Python (reference.py)
             self._fast = compile_rk4(self.model, post=True)
             self._fast_inline = compile_rk4(self.model, post=True, inline=True)[0]
             self._dist = compile_disturbance(self.model)
@@ -109,9 +110,7 @@ class Plant:
         )  # fmt: skip
         self.reset()
         if kernels is not None:  # compile (or load from numba's cache) now, not on the first tick
-            kernels.advance(self._xa, self._act, self._m, 0, 0, self._on_ground)  # no step: nothing changes
-            sa = self.sensor_model.array.copy()  # the biases stay as they are
-            kernels.sense(self._xa, self._act, self._m, 0, self._on_ground, sa, np.zeros((1, 20)), 0)
+            self._warm_up_compiled(kernels)
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -149,12 +148,7 @@ class Plant:
         self.invalid_commands = 0
         self._mass_from, self._mass_until, self._inv_mass = math.inf, -math.inf, 1.0
         if self._kern is not None:  # the compiled path's state: one array the kernels update in place
-            kern, n, nx = self._kern, self.steps_per_tick, len(self._x)
-            self._m = kern.pack_model(m, self._gust_f, self._gust_g)
-            self._xa = xa = kern.state_array(self._x, self._gust_f, self._gust_g, n)
-            self._x_view, self._gust_view = xa[:nx], xa[nx : nx + 6]
-            cols = 3 * ((self._gust_f is not None) + (self._gust_g is not None))
-            self._normals = {k: xa[nx + 6 : nx + 6 + k * cols] for k in (1, n)} if cols else None
+            self._pack_compiled(self._kern)
 
     def _idle_act(self) -> tuple[float, ...]:
         """The actuation that holds the initial state: hover rotors or thrust airborne, zero on the ground."""
@@ -278,26 +272,6 @@ class Plant:
                     self.step_physics()
                 return PlantState.from_vector(self._x, on_ground=self._on_ground)
         self._x, self._step = x, step_i
-        return PlantState.from_vector(x, on_ground=on_ground)
-
-    def _advance_compiled(self, n: int) -> PlantState:
-        """``n`` physics steps in one kernel call. The gusts' normals for all n steps are drawn first: the
-        same numbers step_physics draws one step at a time (nothing else draws from that generator)."""
-        normals = self._normals
-        if normals is not None:
-            self.disturbance_rng.standard_normal(out=normals[n])
-        self._on_ground = on_ground = self._kern.advance(  # type: ignore[union-attr]
-            self._xa, self._act, self._m, self._step, n, self._on_ground
-        )
-        self._step += n
-        x = self._x = self._x_view.tolist()
-        if normals is not None:  # the gust processes, for truth() and the reference's view of the state
-            g = self._gust_view.tolist()
-            f, t = self._gust_f, self._gust_g
-            if f is not None:
-                self._gust_f = GustProcess(f.mean, f.sigma, f.decay, f.drive, (g[0], g[1], g[2]))
-            if t is not None:
-                self._gust_g = GustProcess(t.mean, t.sigma, t.decay, t.drive, (g[3], g[4], g[5]))
         return PlantState.from_vector(x, on_ground=on_ground)
 
     def _update_mass(self, t: float) -> None:

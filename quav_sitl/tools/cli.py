@@ -2,11 +2,10 @@
 
 Each subcommand lives in its own module, imported only when that subcommand runs (so ``quav --help``
 and ``quav router`` never import torch). A module that implements a subcommand exposes
-``add_arguments(parser)`` and ``run(args) -> int``. Subcommands whose issue is not done yet say so
-and exit 2.
+``add_arguments(parser)`` and ``run(args) -> int``.
 
-Exit codes: 0 success (also after Ctrl-C / SIGTERM), 1 a runtime failure, 2 bad arguments, a bad
-config file, or a subcommand that is not implemented yet.
+Exit codes: 0 success (also after Ctrl-C / SIGTERM), 1 a runtime failure, 2 bad arguments or a bad
+config file.
 """
 
 from __future__ import annotations
@@ -30,8 +29,7 @@ class Subcommand:
     name: str
     summary: str
     description: str
-    module: str | None  # implementing module, or None while its issue is open
-    issue: int
+    module: str  # the implementing module
     instance: bool = True  # which common options apply
     duration: bool = True
     zenoh: bool | Literal["listen"] = True
@@ -44,7 +42,6 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         "Start `quav router`, a plant and a controller per vehicle and one predictor as processes, wait "
         "until each is ready, print the ground-station URLs, and stop them all on Ctrl-C.",
         "quav_sitl.tools.up",
-        9,
     ),
     Subcommand(
         "router",
@@ -52,7 +49,6 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         "Run a zenoh router that the stack's processes connect to as clients. Listens on "
         "tcp/127.0.0.1:7447 unless --zenoh-listen says otherwise. Ctrl-C stops it (exit 0).",
         "quav_sitl.tools.router",
-        2,
         instance=False,
         duration=False,
         zenoh="listen",
@@ -64,7 +60,6 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         "sending HIL_SENSOR, HIL_GPS and HIL_STATE_QUATERNION, stepping in lockstep on "
         "HIL_ACTUATOR_CONTROLS. Truth is published on quav/{v}/truth.",
         "quav_sitl.lockstep.server",
-        5,
     ),
     Subcommand(
         "controller",
@@ -72,7 +67,6 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         "Connect to the plant on 4560+i as PX4 does, estimate the state, run the controller on every "
         "HIL_SENSOR, talk MAVLink to ground stations on UDP 14550 and 14540+i, publish telemetry.",
         "firmware_bridge.controller",
-        5,
     ),
     Subcommand(
         "predictor",
@@ -80,7 +74,6 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         "Subscribe to quav/*/telemetry, forecast every vehicle's tracking error and publish "
         "quav/{v}/forecast and quav/{v}/alerts.",
         "predictor_service.service",
-        8,
         instance=False,
         duration=False,
     ),
@@ -91,7 +84,6 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         "exact state to the controller at 4 kHz; realistic mode passes every message through the same "
         "MAVLink encoding as SITL.",
         "firmware_bridge.harness.simulate",
-        4,
         zenoh=False,
     ),
     Subcommand(
@@ -99,7 +91,6 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         "reproduce the paper's figures and metric tables",
         "Fly the paper's scenarios with SMC, PID and SE(3) and write Figs. 7-16 and metric tables.",
         "firmware_bridge.harness.paper",
-        4,
         zenoh=False,
     ),
     Subcommand(
@@ -107,7 +98,6 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         "recordings for training from in-process flights",
         "Fly scenarios (with randomised variants) in process and write 50 Hz recordings for training.",
         "firmware_bridge.harness.dataset",
-        7,
         zenoh=False,
     ),
     Subcommand(
@@ -116,7 +106,6 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         "Subscribe to quav/*/telemetry and quav/*/truth and write one CSV recording per vehicle and run, "
         "flushed as it goes (readable after a crash up to the last flush).",
         "quav_sitl.tools.recorder",
-        2,
         instance=False,
     ),
     Subcommand(
@@ -125,7 +114,6 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         "Search LSTM hyper-parameters with PSO on a recording, train the best, score it against the "
         "baselines, and write the artifact and report.",
         "predictor_service.train",
-        7,
         instance=False,
         duration=False,
         zenoh=False,
@@ -135,7 +123,6 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         "print prediction alerts (and forecasts) as JSON lines",
         "Subscribe to quav/*/alerts (optionally quav/*/forecast) and print one JSON object per line.",
         "quav_sitl.tools.alerts",
-        8,
         instance=False,
         duration=False,
     ),
@@ -152,18 +139,14 @@ def _top_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"quav {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", title="commands")
     for command in SUBCOMMANDS:
-        suffix = "" if command.module else f" [not implemented yet: issue {command.issue}]"
-        sub.add_parser(command.name, help=command.summary + suffix, add_help=False)
+        sub.add_parser(command.name, help=command.summary, add_help=False)
     return parser
 
 
 def _sub_parser(command: Subcommand) -> argparse.ArgumentParser:
-    description = command.description
-    if command.module is None:
-        description += f"\n\nStatus: not implemented yet (issue {command.issue})."
     parser = argparse.ArgumentParser(
         prog=f"quav {command.name}",
-        description=description,
+        description=command.description,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     add_common_arguments(parser, instance=command.instance, duration=command.duration, zenoh=command.zenoh)
@@ -174,8 +157,7 @@ def subcommand_parser(name: str) -> argparse.ArgumentParser:
     """The full parser of ``quav NAME`` (common options and the subcommand's own), as `main` uses it."""
     command = next(c for c in SUBCOMMANDS if c.name == name)
     parser = _sub_parser(command)
-    if command.module:
-        importlib.import_module(command.module).add_arguments(parser)
+    importlib.import_module(command.module).add_arguments(parser)
     return parser
 
 
@@ -215,13 +197,9 @@ def _main(argv: Sequence[str] | None) -> int:
         top.parse_args(argv[:1])  # prints "invalid choice" and exits 2
         return 2
     parser = _sub_parser(command)
-    module = importlib.import_module(command.module) if command.module else None
-    if module is not None:
-        module.add_arguments(parser)
+    module = importlib.import_module(command.module)
+    module.add_arguments(parser)
     args = parser.parse_args(argv[1:])
-    if module is None:
-        print(f"quav {command.name}: not implemented yet (issue {command.issue})", file=sys.stderr)
-        return 2
     try:
         return int(module.run(args))
     except ConfigError as exc:

@@ -48,6 +48,7 @@ from typing import IO
 import zenoh
 
 from quav_sitl.contracts.config import ConfigError, InvalidValue
+from quav_sitl.contracts.params import StateSource
 from quav_sitl.tools.options import (
     GCS_INSTANCE_BASE_PORT,
     GCS_PORT,
@@ -177,7 +178,7 @@ class UpConfig:
             raise InvalidValue("speed", f"must be 'max' or a number > 0, got {self.speed!r}")
         if not isinstance(self.speed, str) and not self.speed > 0:
             raise InvalidValue("speed", f"must be 'max' or a number > 0, got {self.speed!r}")
-        if self.state_source not in ("estimate", "truth"):
+        if self.state_source not in tuple(StateSource):
             raise InvalidValue("state_source", f"must be 'estimate' or 'truth', got {self.state_source!r}")
         if self.restart not in RESTART_POLICIES:
             raise InvalidValue(
@@ -295,7 +296,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--speed", default=sup, type=speed_argument, help="'max' or a sim/wall ratio, for every plant (max)"
     )
     parser.add_argument(
-        "--state-source", choices=("estimate", "truth"), default=sup,
+        "--state-source", choices=tuple(StateSource), default=sup,
         help="what the controllers fly on (estimate)",
     )  # fmt: skip
     parser.add_argument(

@@ -1,9 +1,11 @@
-"""Inference: load an artifact once, then forecast batches of windows (for the online service).
+"""`Predictor`: an artifact loaded once, forecasting batches of windows (the online service's model, an
+`alerting.OnlineForecaster`).
 
 ``Predictor.load(dir).forecast(windows)`` takes raw windows ``(B, lookback, F)`` in the card's feature
 order (or ``(B, lookback)`` when the model has one feature) and returns ``(B, horizon)`` float64 forecasts
 of ``err_norm_m`` in metres, the i-th column ``(i + 1) * dt_s`` seconds after the window's last sample.
-All vehicles go through one batched pass. Loading sets torch to one thread (docs/design.md §8).
+All vehicles go through one batched pass. Loading leaves torch's thread count alone: the process entry
+points set it (`predictor_service.threads`, docs/design.md §8).
 
 `Predictor.load_default()` loads the model shipped in the package (``predictor_service/models/default``,
 produced by the command in ``predictor_service/README.md``).
@@ -40,9 +42,8 @@ class Predictor:
     dt_s: float
 
     @classmethod
-    def load(cls, directory: str | os.PathLike[str], *, threads: int = 1) -> Predictor:
+    def load(cls, directory: str | os.PathLike[str]) -> Predictor:
         """Load and validate an artifact (raises `artifacts.ArtifactError`)."""
-        torch.set_num_threads(threads)
         artifact: Artifact = load_artifact(directory)
         hp = artifact.hyper_params
         return cls(
@@ -50,7 +51,7 @@ class Predictor:
         )
 
     @classmethod
-    def load_default(cls, *, threads: int = 1) -> Predictor:
+    def load_default(cls) -> Predictor:
         """The shipped default model; ArtifactError if this install has none."""
         directory = default_model_dir()
         if not (directory / CARD_FILE).is_file():
@@ -58,7 +59,7 @@ class Predictor:
                 f"{directory}: no default model is shipped in this install (train one with `quav train` and "
                 "pass its model directory)"
             )
-        return cls.load(directory, threads=threads)
+        return cls.load(directory)
 
     @property
     def name(self) -> str:

@@ -1,10 +1,10 @@
-"""The scalar fast path: `dynamics.rk4` unrolled for one model into straight-line Python.
+"""The pure-Python reference backend: `dynamics.rk4` unrolled for one model into straight-line Python.
 
 `compile_rk4(model)` writes out `dynamics.derivative` four times with the model's constants as
 literals, every rotor unrolled and every intermediate a local variable, then compiles it. It performs
 exactly the floating-point operations of the reference (`dynamics.rk4` with `dynamics.derivative`) in
 the same order, so the two agree bit for bit (tests/test_physics.py holds it to that); it is about four
-times faster. It is `Plant`'s pure-Python path (``backend="reference"``, or when numba is missing); the
+times faster. It is `Plant`'s ``backend="reference"`` (also when numba is missing: `backend.py`); the
 numba kernels of `compiled.py` are the default and about eight times faster again.
 """
 
@@ -18,7 +18,7 @@ from quav_sitl.contracts.params import ConstantDisturbance, Disturbance, RampDis
 from quav_sitl.physics.dynamics import constants
 from quav_sitl.physics.model import N_BODY, PlantModel
 
-FastRk4 = Callable[..., list[float]]
+Rk4Step = Callable[..., list[float]]
 
 
 def _deriv_lines(k: tuple[Any, ...], xs: list[str], out: str, fm: str, gi: str, grounded: bool) -> list[str]:
@@ -150,8 +150,8 @@ def _source(model: PlantModel, grounded: bool, post: bool, inline: bool = False)
     return "\n".join(lines) + "\n"
 
 
-def compile_rk4(model: PlantModel, *, post: bool = False, inline: bool = False) -> tuple[FastRk4, FastRk4]:
-    """(airborne, grounded) fast RK4 steps ``rk4(x, act, h, inv_m, d) -> list`` for ``model``.
+def compile_rk4(model: PlantModel, *, post: bool = False, inline: bool = False) -> tuple[Rk4Step, Rk4Step]:
+    """(airborne, grounded) generated RK4 steps ``rk4(x, act, h, inv_m, d) -> list`` for ``model``.
 
     ``d`` is the 6-tuple of `dynamics.disturbance_samples`. Equal bit for bit to `dynamics.rk4`; with
     ``post`` also to the re-normalisation and rotor-speed clamp of `dynamics.step_vector` that follow it.
@@ -162,7 +162,7 @@ def compile_rk4(model: PlantModel, *, post: bool = False, inline: bool = False) 
     for grounded in (False, True):
         namespace: dict[str, Any] = {"sqrt": math.sqrt, "sin": math.sin}
         source = _source(model, grounded, post, inline)
-        exec(compile(source, f"<quav_sitl.physics.fast:{model.vehicle.name}>", "exec"), namespace)
+        exec(compile(source, f"<quav_sitl.physics.reference:{model.vehicle.name}>", "exec"), namespace)
         out.append(namespace["rk4"])
     return out[0], out[1]
 
@@ -223,7 +223,7 @@ def compile_disturbance(
     rows = _disturbance_rows(model, times, lines, "    ")
     lines.append(f"    return ({', '.join('(' + ', '.join(r) + ')' for r in rows)})")
     namespace: dict[str, Any] = {"sin": math.sin}
-    exec(compile("\n".join(lines) + "\n", "<quav_sitl.physics.fast:disturbance>", "exec"), namespace)
+    exec(compile("\n".join(lines) + "\n", "<quav_sitl.physics.reference:disturbance>", "exec"), namespace)
     return namespace["samples"]
 
 
@@ -263,5 +263,5 @@ def compile_accel(model: PlantModel) -> Callable[..., tuple[float, float, float]
         "    )",
     ]
     namespace: dict[str, Any] = {}
-    exec(compile("\n".join(lines) + "\n", "<quav_sitl.physics.fast:accel>", "exec"), namespace)
+    exec(compile("\n".join(lines) + "\n", "<quav_sitl.physics.reference:accel>", "exec"), namespace)
     return namespace["accel"]
