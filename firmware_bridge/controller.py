@@ -156,6 +156,9 @@ def fly(config: ControllerConfig, *, stop: threading.Event, session: Any = None)
     from firmware_bridge.flight import FlightSoftware
 
     log = logging.getLogger("quav.controller")
+    if config.record is not None and Path(config.record).exists():  # never overwrite, never a traceback
+        log.error("cannot record to %s: the file exists (remove it or name another)", config.record)
+        return 1
     setup = load_setup(config.scenario, overrides=config.scenario_overrides)
     firmware = FlightSoftware(
         setup,

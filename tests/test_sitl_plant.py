@@ -272,3 +272,18 @@ def test_a_runaway_vehicle_faster_than_hil_gps_can_say_is_encoded_saturated() ->
     )  # fmt: skip
     msg = codec.Parser.create().feed(codec.encode_gps(codec.endpoint("plant"), fast))[0]
     assert (msg.vn, msg.ve, msg.vd, msg.vel) == (32767, -32768, 32767, 65534)
+
+
+@pytest.mark.parametrize("command", ["plant", "controller"])
+def test_an_existing_record_file_is_refused_in_one_line_not_overwritten(command: str, tmp_path: Path) -> None:
+    record = tmp_path / "flight.csv"
+    record.write_text("earlier data\n")
+    run = subprocess.run(
+        [sys.executable, "-m", "quav_sitl.tools.cli", command, "--scenario", "hover", "--record", str(record),
+         "--no-truth" if command == "plant" else "--no-telemetry", "--port", str(samples.free_port())],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert run.returncode == 1
+    assert f"cannot record to {record}: the file exists (remove it or name another)" in run.stderr
+    assert "Traceback" not in run.stderr
+    assert record.read_text() == "earlier data\n"

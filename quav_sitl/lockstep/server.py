@@ -168,6 +168,9 @@ def serve(config: PlantConfig, *, stop: threading.Event, session: Any = None) ->
     home = plant_home(config.instance, config.home)
     core = SimulatorCore(setup, vehicle_id=config.vehicle_id, seed=config.seed, home=home)
     parser = codec.Parser.create()
+    if config.record is not None and Path(config.record).exists():  # never overwrite, never a traceback
+        log.error("cannot record to %s: the file exists (remove it or name another)", config.record)
+        return 1
     try:
         server = _listen(config.host, config.tcp_port)
     except OSError as exc:
