@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import threading
 import time
 from dataclasses import dataclass, field
@@ -33,9 +34,11 @@ from quav_sitl.tools.options import (
     GCS_INSTANCE_BASE_PORT,
     GCS_PORT,
     build_config,
-    home_for_instance,
+    parse_home,
+    plant_home,
     plant_port,
     vehicle_id,
+    with_environment_home,
 )
 from quav_sitl.tools.zenoh_io import ZenohOptions
 
@@ -47,6 +50,10 @@ class ControllerConfig:
     host: str = "127.0.0.1"
     port: int | None = None  # the plant's port; default 4560 + instance
     controller: str = "smc"  # smc, pid, se3 or package.module:Class
+    # the scenario's home, "LAT,LON,ALT" (the plant's --home; default PX4_HOME_LAT/LON/ALT, else Zürich
+    # moved 5 m·i east); the firmware's origin is its first fix, the references are anchored here
+    home: str | None = None
+    anchor: str | None = None  # "home" or "start" (None: the scenario's reference.anchor, else "home")
     state_source: str = "estimate"  # estimate (from HIL_SENSOR/HIL_GPS) or truth (from ODOMETRY)
     duration_s: float | None = None  # stop once sim time reaches this
     record: str | None = None  # CSV file of the telemetry
@@ -63,6 +70,13 @@ class ControllerConfig:
     def __post_init__(self) -> None:
         if self.state_source not in tuple(StateSource):
             raise InvalidValue("state_source", f"must be 'estimate' or 'truth', got {self.state_source!r}")
+        if self.home is not None:
+            try:
+                parse_home(self.home)
+            except ValueError as exc:
+                raise InvalidValue("home", str(exc)) from None
+        if self.anchor not in (None, "home", "start"):
+            raise InvalidValue("anchor", f"must be 'home' or 'start', got {self.anchor!r}")
         if self.instance < 0:
             raise InvalidValue("instance", f"must be >= 0, got {self.instance}")
         from quav_sitl.contracts.urls import Url, UrlError
@@ -166,7 +180,8 @@ def fly(config: ControllerConfig, *, stop: threading.Event, session: Any = None)
         state_source=config.state_source,
         vehicle_id=config.vehicle_id,
         telemetry=config.publish_telemetry or config.record is not None,
-        home=home_for_instance(config.instance),
+        home=plant_home(config.instance, config.home),
+        anchor=config.anchor,
     )
     sink = _TelemetrySink(config, session)
     station = _ground_station(config, firmware, session, log)
@@ -247,6 +262,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenario", default=sup, help="scenario name or TOML path (sitl-time-varying)")
     parser.add_argument("--host", default=sup, help="the plant's address (127.0.0.1)")
     parser.add_argument("--port", type=int, default=sup, help="the plant's TCP port (4560 + instance)")
+    parser.add_argument(
+        "--home", metavar="LAT,LON,ALT", default=sup,
+        help="the scenario's home, as the plant's --home (default: PX4_HOME_LAT/LON/ALT if set, else PX4's "
+        "Zürich, 5 m east per instance); the firmware's origin is the first GPS fix",
+    )  # fmt: skip
+    parser.add_argument(
+        "--anchor", choices=("home", "start"), default=sup,
+        help="where the scenario's references are: at its home, or at the start point (for a simulator "
+        "whose home is unknown; default: the scenario's reference.anchor, else home)",
+    )  # fmt: skip
     parser.add_argument("--controller", default=sup, help="smc, pid, se3 or package.module:Class (smc)")
     parser.add_argument(
         "--state-source",
@@ -280,4 +305,4 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    return main(build_config(ControllerConfig, args))
+    return main(with_environment_home(build_config(ControllerConfig, args), os.environ))

@@ -8,6 +8,20 @@ carrying that HIL_SENSOR's ``time_usec`` (docs/design.md §5). No sockets, clock
 which is
 why a SITL run and an in-process run of the same scenario and seed are the same flight, bit for bit.
 
+The frame (issue 18, `firmware_bridge.estimation.frame`): the firmware's local origin is the first valid
+HIL_GPS fix, or the first HIL_STATE_QUATERNION when no HIL_GPS comes, as PX4's; a run does not start before
+it has one (motors off, ``ticks_awaiting_origin``). The scenario's references are anchored at the
+scenario's home (``home``: exactly our plant's frame, not one float converted) or at the start point
+(``anchor="start"``, or ``reference.anchor`` in the scenario), and a first fix more than 10 km from the home
+stops the take-off with a message naming both points.
+
+Sensors (`firmware_bridge.estimation.synthetic`): what HIL_SENSOR's ``fields_updated`` lacks (mag, baro)
+and, while no HIL_GPS has come, the GPS are synthesised from the simulator's HIL_STATE_QUATERNION as PX4's
+sensor_*_sim modules do, seeded; the firmware logs once where each quantity comes from. Body rates come
+from the HIL_SENSOR gyro, never from HIL_STATE_QUATERNION (ODOMETRY's float rates, which our firmware
+requests in truth mode, are used as they come). The controller's gains come from the airframe
+(`firmware_bridge.control.airframe`).
+
 Starts and restarts (docs/design.md §5): a HIL_SENSOR with the reset bit starts a new run (estimator,
 controller and reference restart; the scenario arms and flies if it autostarts). A first HIL_SENSOR
 without it means this controller joined a run in progress: it initialises from the sensors and, if the
@@ -17,19 +31,24 @@ disarmed.
 
 from __future__ import annotations
 
+import logging
 import math
 from collections import Counter
 from typing import Any
 
+import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from firmware_bridge.commander import MODE_LOITER, MODE_MISSION, Commander, Hold
 from firmware_bridge.control import make_controller
+from firmware_bridge.control.airframe import gains_for_airframe
 from firmware_bridge.control.allocation import Allocator
 from firmware_bridge.control.protocol import ControlCommand, ReferencePoint, VehicleState
 from firmware_bridge.estimation import gps_input_from_message, imu_input_from_message, make_estimator
+from firmware_bridge.estimation.frame import LocalFrame
+from firmware_bridge.estimation.synthetic import GroundTruth, SensorSynthesiser
 from firmware_bridge.settings import FlightSettings
-from firmware_bridge.trajectories import from_params
+from firmware_bridge.trajectories import Trajectory, from_params, shifted
 from quav_sitl.contracts import frames, schema
 from quav_sitl.contracts.params import Setup
 from quav_sitl.lockstep import codec
@@ -46,6 +65,9 @@ JOIN_HOLD_S = 0.1
 JOIN_MEASURE_S = 0.04  # the hold's last part, once the rotors have settled, is what is averaged
 
 
+log = logging.getLogger("quav.controller.firmware")
+
+_FIELDS_SENSED = codec.FIELDS_ACCEL | codec.FIELDS_GYRO | codec.FIELDS_MAG | codec.FIELDS_BARO
 _TICK_MESSAGES = frozenset(
     {codec.MSG_HIL_SENSOR, codec.MSG_HIL_GPS, codec.MSG_ODOMETRY, codec.MSG_HIL_STATE_QUATERNION}
 )
@@ -64,7 +86,14 @@ class FlightSoftware:
         telemetry: bool = True,
         settings: FlightSettings | None = None,
         home: frames.GeoPoint = frames.ZURICH,
+        anchor: str | None = None,
+        trajectory: Trajectory | None = None,
+        rng: np.random.Generator | None = None,
     ) -> None:
+        """``home``: the scenario's geodetic home (our plant's, for that instance). ``anchor``: where the
+        scenario's references are, ``"home"`` or ``"start"`` (None: the scenario's ``reference.anchor``
+        if it has one, else ``"home"``). ``trajectory``: flown instead of the scenario's ``[reference]``
+        (scenario coordinates). ``rng``: the synthesised sensors' noise (None: from the scenario's seed)."""
         if state_source not in ("estimate", "truth"):
             raise ValueError(f"state_source must be 'estimate' or 'truth', got {state_source!r}")
         sc = setup.scenario
@@ -75,14 +104,30 @@ class FlightSoftware:
         self.dt_s = 1.0 / self.control_hz
         # 0: nobody takes telemetry, so none is built (it costs ~35 µs a sample)
         self.telemetry_every = self.control_hz // sc.rates.telemetry_hz if telemetry else 0
+        self.gains = gains_for_airframe(setup.gains, setup.vehicle, mode=sc.mode, control_hz=self.control_hz)
         self.controller = make_controller(
-            controller, gains=setup.gains, vehicle=setup.vehicle, rate_hz=self.control_hz, mode=sc.mode
+            controller, gains=self.gains, vehicle=setup.vehicle, rate_hz=self.control_hz, mode=sc.mode
         )
         self.allocator = Allocator(setup.vehicle)
         self.n_motors = len(setup.vehicle.rotors)
         self.mav = codec.endpoint("controller", system_id=vehicle_id)
-        self.home = home  # the geodetic origin of the local ENU frame (docs/design.md §2: spawn point)
+        self.scenario_home = home  # where the scenario's references are anchored ("home")
+        anchor = anchor if anchor is not None else getattr(sc.reference, "anchor", None) or "home"
+        p0 = sc.initial.pos_enu_m
+        self.frame = LocalFrame(home, anchor=anchor, initial_enu_m=(p0[0], p0[1], p0[2]))
+        self.home = home  # the geodetic point local ENU positions are about (the frame's datum)
         self.estimator = make_estimator(state_source, home=home)
+        self._trajectory = trajectory
+        if rng is None:
+            rng = np.random.default_rng(np.random.SeedSequence(sc.seed, spawn_key=(18,)))
+        self.synthesiser = SensorSynthesiser(rng)
+        self.sources: dict[str, str] = {}  # where each quantity comes from (logged once per change)
+        self._source_key: Any = None
+        self._truth: GroundTruth | None = None  # the last HIL_STATE_QUATERNION (for synthesised sensors)
+        self._real_gps = False  # a HIL_GPS came on this connection: no GPS is synthesised
+        self._truth_off_sent = False
+        self._run_pending = False  # a new run waits for the frame's origin
+        self._odometry_start: tuple[float, float, float] | None = None
         self.counters: Counter[str] = Counter()
         self.run_id = 0
         self.settings = settings if settings is not None else FlightSettings()
@@ -142,7 +187,9 @@ class FlightSoftware:
         out = codec.encode_heartbeat(self.mav)
         if self.state_source == "truth":
             return out + codec.encode_message_interval(self.mav, codec.MSG_ODOMETRY, self.tick_us)
-        return out + codec.encode_message_interval(self.mav, codec.MSG_HIL_STATE_QUATERNION, -1)
+        # the estimator needs no truth, unless the simulator lacks GPS, mag or baro and they are to be
+        # synthesised from it: HIL_STATE_QUATERNION is turned off once a tick showed all of them (_on_sensor)
+        return out
 
     @property
     def tick_us(self) -> int:
@@ -157,6 +204,10 @@ class FlightSoftware:
         self._deferred_sensor = None
         self.plant_holding = False
         self._tick_messages.clear()  # a half tick from the last connection is not this one's
+        self._truth = None
+        self._real_gps = False
+        self._truth_off_sent = False
+        self._source_key = None
         return self.hello()
 
     def handle(self, msg: Any) -> bytes:
@@ -216,6 +267,38 @@ class FlightSoftware:
         t_us = imu.time_usec
         fields = msg.fields_updated
         reset = bool(fields & codec.FIELDS_RESET)
+        frame = self.frame
+        if reset or (not self.started and not self._run_announced):
+            # a new run; also a simulator without our run protocol: its first tick. The origin is this
+            # run's first fix (or ground truth): the vehicle may have been put anywhere.
+            frame.reset()
+            self._run_pending = True
+            self.started = True
+        gps_now = False
+        for earlier in self._tick_messages:  # this tick's fix and truth: the origin, the ground truth
+            kind = earlier.get_msgId()
+            if kind == codec.MSG_HIL_GPS:
+                gps_now = self._real_gps = True
+                if not frame.ready:
+                    frame.offer_gps(earlier.fix_type, earlier.lat, earlier.lon, earlier.alt)
+            elif kind == codec.MSG_HIL_STATE_QUATERNION:
+                self._truth = GroundTruth(earlier)
+                if not frame.ready:
+                    frame.offer_state(earlier.lat, earlier.lon, earlier.alt)
+        if not frame.ready and self._run_pending:
+            self._tick_messages.clear()
+            return self._await_origin(wire_us)
+        if frame.ready and frame.datum != self.home:
+            self._set_datum(frame.datum)
+        if self._run_pending:
+            self._run_pending = False
+            self._start_run()
+        joining = not self.started  # first tick of a connection to a run in progress
+        if (fields & _FIELDS_SENSED) != _FIELDS_SENSED:  # what the simulator does not send, from its truth
+            imu = self.synthesiser.fill(imu, self._truth)
+            fields = imu.fields_updated
+        truth = self._truth
+        synthetic_gps = None if self._real_gps or truth is None else self.synthesiser.gps(t_us, truth)
         seen = self.sensor_us
         if fields & codec.FIELDS_ACCEL:
             seen["accel"] = t_us
@@ -226,20 +309,32 @@ class FlightSoftware:
         if fields & codec.FIELDS_BARO:
             seen["baro"] = t_us
         t_s = t_us / 1e6
-        if reset or (not self.started and not self._run_announced):
-            self._start_run()  # a new run; also a simulator without our run protocol: its first tick
-        joining = not self.started  # first tick of a connection to a run in progress
+        sent = msg.fields_updated & _FIELDS_SENSED
+        key = (sent, self._real_gps, self._have_odometry, self._truth is not None)
+        if key != self._source_key:
+            self._source_key = key
+            self._note_sources(sent)
+        out = b""
+        if (
+            not self._truth_off_sent and self.state_source == "estimate" and gps_now
+            and sent == _FIELDS_SENSED
+        ):  # fmt: skip
+            self._truth_off_sent = True  # the simulator sends every sensor: the estimator needs no truth
+            out = codec.encode_message_interval(self.mav, codec.MSG_HIL_STATE_QUATERNION, -1)
         self.estimator.update_imu(imu, self.dt_s)  # the Estimator protocol's order: IMU, then the tick's GPS
         for earlier in self._tick_messages:
             self._apply(earlier)
         self._tick_messages.clear()
+        if synthetic_gps is not None:
+            self.estimator.update_gps(synthetic_gps)
+            seen["gps"] = t_us
         est = self.estimator.estimate()
         if joining:
             self.started = True
             self._join_pending = True
         if self._join_pending:
             if not self.estimator.initialised or self._holding(imu):
-                return self._await_estimator(imu, wire_us)
+                return out + self._await_estimator(imu, wire_us)
             self._join_pending = False
             self._join_in_flight(est)
         cmdr = self.commander
@@ -269,7 +364,7 @@ class FlightSoftware:
         if self.telemetry_every and self.tick % self.telemetry_every == 0:
             self.telemetry.append(self._telemetry(t_us, state, ref, cmd, controls))
         self.tick += 1
-        return codec.encode_actuators(self.mav, wire_us, controls, armed=self.armed)
+        return out + codec.encode_actuators(self.mav, wire_us, controls, armed=self.armed)
 
     def _airborne_by_baro(self, imu: Any) -> bool:
         return bool(imu.pressure_alt - self.home.alt_m > AIRBORNE_HEIGHT_M)
@@ -323,25 +418,94 @@ class FlightSoftware:
         if self.state_source != "truth":
             return
         if msg_id == codec.MSG_ODOMETRY:
+            # ODOMETRY is local NED about the simulator's own home: ours is the scenario's home. Anchored at
+            # the start, it is taken relative to where the first ODOMETRY put the vehicle (the start point).
             truth = codec.decode_odometry(msg)
+            pos = truth.pos_enu_m
+            if self.frame.anchor == "start" or self.frame.refusal is not None:
+                if self._odometry_start is None:
+                    self._odometry_start = pos
+                o = self._odometry_start
+                pos = (pos[0] - o[0], pos[1] - o[1], pos[2] - o[2])
+            self.estimator.update_truth(pos, truth.vel_enu_mps, truth.q_wxyz, truth.omega_body_rad_s)
         elif not self._have_odometry:  # HIL_STATE_QUATERNION: only while no ODOMETRY comes
             truth = codec.decode_state_quaternion(msg, self.home)
-        else:
-            return
-        self.estimator.update_truth(truth.pos_enu_m, truth.vel_enu_mps, truth.q_wxyz, truth.omega_body_rad_s)
+            # never its rates (a simulator may send them in FLU): the HIL_SENSOR gyro's
+            self.estimator.update_truth(truth.pos_enu_m, truth.vel_enu_mps, truth.q_wxyz, None)
+
+    def _set_datum(self, datum: frames.GeoPoint) -> None:
+        """Local positions from now on are about ``datum`` (the frame's origin, for references anchored at
+        the start point or a refused origin; the scenario's home otherwise, which needs no call)."""
+        self.home = datum
+        self.estimator.reset(home=datum)
+        self._odometry_start = None
+
+    def _await_origin(self, wire_us: int) -> bytes:
+        """A run's first ticks before any fix or ground truth: motors off, disarmed, nothing flown."""
+        if not self.counters["ticks_awaiting_origin"]:
+            log.info("waiting for the first GPS fix or HIL_STATE_QUATERNION to set the local origin")
+        self.counters["ticks_awaiting_origin"] += 1
+        return codec.encode_actuators(self.mav, wire_us, (0.0,) * self.n_motors, armed=False)
+
+    def _note_sources(self, sent: int) -> None:
+        """Log once where each quantity comes from (again only when that changes). ``sent``: the
+        HIL_SENSOR groups the simulator itself filled in."""
+        truth_mode = self.state_source == "truth"
+        truth_msg = "ODOMETRY" if self._have_odometry else "HIL_STATE_QUATERNION"
+        have_truth = self._truth is not None
+        nowhere = "nowhere (no HIL_STATE_QUATERNION to synthesise it from)"
+
+        def source(group: int, module: str) -> str:
+            if (sent & group) == group:
+                return "HIL_SENSOR"
+            return f"synthesised from HIL_STATE_QUATERNION (as PX4's {module})" if have_truth else nowhere
+
+        synthesised_gps = "synthesised from HIL_STATE_QUATERNION (as PX4's sensor_gps_sim)"
+        gps = "HIL_GPS" if self._real_gps else synthesised_gps if have_truth else nowhere
+        quantities = {
+            "position and velocity": truth_msg if truth_mode else "the estimator on the GPS and the IMU",
+            "attitude": truth_msg if truth_mode else "the estimator on the IMU and the magnetometer",
+            "body rates": "ODOMETRY" if truth_mode and self._have_odometry else "the HIL_SENSOR gyro",
+            "GPS": gps,
+            "magnetometer": source(codec.FIELDS_MAG, "sensor_mag_sim"),
+            "barometer": source(codec.FIELDS_BARO, "sensor_baro_sim"),
+        }
+        declination = getattr(getattr(self.estimator, "attitude", None), "declination_rad", None)
+        if declination is not None:
+            d = self.home
+            quantities["declination"] = (
+                f"the world magnetic model at {d.lat_deg:.5f}, {d.lon_deg:.5f}: "
+                f"{math.degrees(declination):.2f}°"
+            )
+        for name, where in quantities.items():
+            if self.sources.get(name) != where:
+                self.sources[name] = where
+                log.info("%s from %s", name, where)
 
     def _start_run(self) -> None:
         sc = self.setup.scenario
-        self.estimator.reset()
+        frame = self.frame
+        self.estimator.reset(home=self.home)
+        self.synthesiser.reset()
         self.controller.reset()
         self.tick = 0
         self.started = True
         self.counters["runs"] += 1
         self._join_pending = False
         self._join_hold.clear()
+        self._odometry_start = None
+        log.info("%s", frame.summary())
         p = sc.initial.pos_enu_m
+        offset = frame.reference_offset_enu_m
+        trajectory = self._trajectory if self._trajectory is not None else from_params(sc.reference)
+        initial = (p[0] + offset[0], p[1] + offset[1], p[2] + offset[2])
+        autostart = sc.autostart
+        if frame.refusal is not None:  # never a fly-away: on the ground, disarmed, where the vehicle is
+            log.error("%s", frame.refusal)
+            self.counters["takeoff_refused"] += 1
+            autostart, initial = False, frame.origin_enu_m()
         self.commander.start_run(
-            autostart=sc.autostart, trajectory=from_params(sc.reference), initial_enu_m=(p[0], p[1], p[2]),
+            autostart=autostart, trajectory=shifted(trajectory, offset), initial_enu_m=initial,
             yaw_rad=sc.initial.euler_rad[2],
         )  # fmt: skip
 

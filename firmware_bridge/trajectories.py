@@ -18,11 +18,16 @@ and acceleration (`ReferencePoint`).
 
 `from_params(reference)` builds one from a scenario's ``[reference]`` table (waypoints:
 `MinimumJerkWaypoints`).
+
+- `Setpoints`: a fixed setpoint that jumps to the next at given times (a step response's reference);
+- `Shifted`: another trajectory moved by a constant ENU offset: how a scenario's references anchored at
+  the start point are put into the firmware's frame (`firmware_bridge.estimation.frame`).
 """
 
 from __future__ import annotations
 
 import bisect
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -68,6 +73,46 @@ class Hover:
 
     def sample(self, t_s: float) -> ReferencePoint:
         return ReferencePoint(pos_enu_m=self.pos_enu_m, yaw_rad=self.yaw_rad)
+
+
+@dataclass(frozen=True)
+class Setpoints:
+    """``points_enu_m[k]`` from ``times_s[k]`` on (``times_s[0]`` = 0), yaw ``yaw_rad``: steps, unsmoothed."""
+
+    times_s: tuple[float, ...]
+    points_enu_m: tuple[Vec3, ...]
+    yaw_rad: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not self.times_s or len(self.times_s) != len(self.points_enu_m) or self.times_s[0] != 0.0:
+            raise ValueError("Setpoints: as many times as points, the first time 0")
+        if any(b <= a for a, b in zip(self.times_s, self.times_s[1:], strict=False)):
+            raise ValueError("Setpoints: times must increase")
+
+    def sample(self, t_s: float) -> ReferencePoint:
+        k = max(0, bisect.bisect_right(self.times_s, t_s) - 1)
+        return ReferencePoint(pos_enu_m=self.points_enu_m[k], yaw_rad=self.yaw_rad)
+
+
+@dataclass(frozen=True)
+class Shifted:
+    """``inner`` moved by ``offset_enu_m`` (positions only: the derivatives of a constant shift are 0)."""
+
+    inner: Trajectory
+    offset_enu_m: Vec3
+
+    def sample(self, t_s: float) -> ReferencePoint:
+        r = self.inner.sample(t_s)
+        p, o = r.pos_enu_m, self.offset_enu_m
+        return dataclasses.replace(r, pos_enu_m=(p[0] + o[0], p[1] + o[1], p[2] + o[2]))
+
+
+def shifted(trajectory: Trajectory, offset_enu_m: Vec3) -> Trajectory:
+    """``trajectory`` moved by ``offset_enu_m``; the very same object when the offset is exactly zero (the
+    identity path: not one float changes)."""
+    if offset_enu_m == (0.0, 0.0, 0.0):
+        return trajectory
+    return Shifted(trajectory, (float(offset_enu_m[0]), float(offset_enu_m[1]), float(offset_enu_m[2])))
 
 
 def _blend(tau: float) -> tuple[float, float, float, float, float]:

@@ -289,7 +289,9 @@ def test_invalid_toml_syntax_and_missing_file(tmp_path: Path) -> None:
 def test_unknown_shipped_name() -> None:
     with pytest.raises(ConfigError) as info:
         params.load_scenario("no-such-scenario")
-    assert str(info.value).startswith("unknown scenario 'no-such-scenario' (shipped: alert-ramp, external, hover,")
+    assert str(info.value).startswith(
+        "unknown scenario 'no-such-scenario' (shipped: alert-ramp, external, hover,"
+    )
 
 
 def test_scenario_path_resolves_its_files_relative_to_itself(tmp_path: Path) -> None:

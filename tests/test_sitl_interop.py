@@ -3,6 +3,10 @@
 The test simulator listens on a TCP port as PX4 simulators do, sends HIL_SENSOR with only the accel and gyro
 groups set plus HIL_STATE_QUATERNION every tick (no RUN_ID, no GPS, no reset bit, no ODOMETRY), maps
 ``controls[i]`` to rotor speed as ``controls[i] · ω_max`` on PX4's quad-x motor order, and steps in lockstep.
+
+Issue 18 adds the foreign simulator double (`tests/foreign_sim.py`: another home, another airframe, its own
+physics, IMU-only HIL_SENSOR, truth before the sensors with FLU rates, zero thrust after 10 ms without an
+answer) served on a TCP port and flown by our firmware's real socket loop.
 """
 
 from __future__ import annotations
@@ -13,6 +17,10 @@ import subprocess
 import sys
 import threading
 from pathlib import Path
+
+import numpy as np
+import pytest
+from foreign_sim import ForeignSim, serve_tcp
 
 from quav_sitl.contracts import frames, params
 from quav_sitl.contracts.params import load_setup
@@ -90,3 +98,83 @@ def test_controller_flies_a_px4_convention_simulator_to_a_hover_setpoint(tmp_pat
     distance = math.dist(result["final"], SETPOINT)
     assert distance < 0.1, (result["final"], err[-1500:])
     assert "'truth_after_sensor': 1" in err  # it noticed the truth comes after HIL_SENSOR and waited for it
+
+
+# ------------------------------------------------------------------ the foreign simulator double (issue 18)
+
+
+def test_the_foreign_double_flies_zero_thrust_when_no_answer_comes_within_10_ms() -> None:
+    server = socket.create_server(("127.0.0.1", 0))
+    server.settimeout(10)
+    result: dict = {}
+    sim = threading.Thread(target=serve_tcp, args=(server, 0.1, result), daemon=True)
+    sim.start()
+    silent = socket.create_connection(server.getsockname())  # reads nothing, answers nothing
+    try:
+        sim.join(timeout=20)
+    finally:
+        silent.close()
+        server.close()
+    assert not sim.is_alive() and "error" not in result, result
+    assert result["sim"].zero_thrust_ticks == 25 and result["sim"].truth_enu()[2] == 0.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("state_source", ["truth", "estimate"])
+def test_our_firmware_flies_the_foreign_double_over_tcp(state_source: str) -> None:
+    """The double on a TCP port (its 10 ms rule live), our FlightSoftware on the real socket loop: the
+    references anchored at the start point, the double's home (40°, −74.3°) unknown to the scenario."""
+    import logging
+
+    from test_frame import foreign_setup
+
+    from firmware_bridge.flight import FlightSoftware
+    from firmware_bridge.lockstep import link
+
+    server = socket.create_server(("127.0.0.1", 0))
+    server.settimeout(30)
+    result: dict = {}
+    seconds = 15.0
+    heights: list[float] = []
+    double = ForeignSim()
+    advance = double.advance
+
+    def recording_advance(controls):  # the double's truth after every tick
+        advance(controls)
+        heights.append(double.truth_enu()[2])
+
+    double.advance = recording_advance  # type: ignore[method-assign]
+    sim = threading.Thread(
+        target=serve_tcp, args=(server, seconds, result), kwargs={"sim": double}, daemon=True
+    )
+    sim.start()
+    firmware = FlightSoftware(foreign_setup(duration_s=seconds), state_source=state_source, anchor="start")
+    stop = threading.Event()
+    sock = link.connect("127.0.0.1", server.getsockname()[1], stop, logging.getLogger("test"))
+    assert sock is not None
+
+    class Sink:
+        def emit(self, samples) -> None:  # telemetry: not looked at here
+            pass
+
+    try:
+        link.serve_connection(
+            sock,
+            firmware,
+            codec.Parser.create(),
+            Sink(),
+            duration_s=None,
+            stop=stop,
+            log=logging.getLogger("test"),
+        )
+    finally:
+        sock.close()
+        sim.join(timeout=60)
+        server.close()
+    assert "error" not in result, result
+    ticks = len(heights)
+    assert ticks == round(seconds * 250)
+    last = np.array(heights[-5 * 250 :])
+    assert max(heights) < 1.5 + 0.5
+    assert np.sqrt(np.mean((last - 1.5) ** 2)) < (0.1 if state_source == "truth" else 0.25), last[-10:]
+    assert double.zero_thrust_ticks < 0.02 * ticks, double.zero_thrust_ticks  # late answers are rare

@@ -9,8 +9,10 @@ gyro bias by the integral term. Scalar Python (floats and `math`), body FLU, wor
   knows independently of the attitude (the navigation filter passes one from GPS velocity). Error
   e = f̂ × (R̂ᵀ·ŷ) (Mahony et al. 2008).
 - Heading: yaw only. The measured field is rotated to the world with the current estimate and its
-  horizontal direction compared with the expected one (the declination); the correction is applied
-  about world z, so the magnetometer never tilts the attitude.
+  horizontal direction compared with the expected one (the declination: the world magnetic model's at the
+  vehicle's place, `set_declination`, as EKF2 looks it up for its GPS position; or a fixed
+  ``AttitudeParams.declination_rad``); the correction is applied about world z, so the magnetometer never
+  tilts the attitude.
 - Gyro bias: b ← b − k_i·e·dt (clamped to ``gyro_bias_max_rad_s``), frozen during the start-up phase.
 - Start-up: the first sample sets the attitude from accel + mag (TRIAD: up = f̂, east = (m × up)
   turned by the declination) — valid when the vehicle is not accelerating, e.g. hovering or held
@@ -28,13 +30,15 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from quav_sitl.contracts.frames import quat_to_euler, rotation_to_quat
+from quav_sitl.contracts import geomag
+from quav_sitl.contracts.frames import ZURICH, quat_to_euler, rotation_to_quat
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
 
-# The declination of `quav_sitl.physics.sensors.ZURICH_FIELD_NED_GAUSS` (WMM ≈ 2025 at PX4's SITL home).
-ZURICH_DECLINATION_RAD = math.radians(3.2)
+# The declination at PX4's SITL home, as PX4 looks it up (WMM-2020 on its 10° grid: +3.06° E), the
+# declination of `quav_sitl.physics.sensors.ZURICH_FIELD_NED_GAUSS`.
+ZURICH_DECLINATION_RAD = geomag.declination_rad(ZURICH.lat_deg, ZURICH.lon_deg)
 
 
 @dataclass(frozen=True)
@@ -45,7 +49,9 @@ class AttitudeParams:
     kp_mag: float = 1.0
     ki: float = 0.1
     gyro_bias_max_rad_s: float = 0.1
-    declination_rad: float = ZURICH_DECLINATION_RAD
+    # None: the world magnetic model's at the vehicle's place (`MahonyAttitude.set_declination`; Zürich's
+    # until told); a number: that declination, fixed
+    declination_rad: float | None = None
     accel_min_mps2: float = 2.0  # below this specific force (free fall) the accelerometer is ignored
     startup_s: float = 2.0
     startup_gain: float = 10.0
@@ -57,6 +63,9 @@ class AttitudeParams:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0):
                 raise ValueError(f"AttitudeParams.{name} must be finite and ≥ 0, got {v!r}")
+        d = self.declination_rad
+        if d is not None and not (math.isfinite(d) and abs(d) <= math.pi):
+            raise ValueError(f"AttitudeParams.declination_rad must be None or in [-π, π], got {d!r}")
 
 
 def attitude_from_accel_mag(accel_flu: Vec3, mag_flu: Vec3 | None, *, declination_rad: float,
@@ -107,9 +116,16 @@ class MahonyAttitude:
     def __init__(self, *, params: AttitudeParams | None = None) -> None:
         self.params = params if params is not None else AttitudeParams()
         p = self.params
+        self.declination_rad = ZURICH_DECLINATION_RAD if p.declination_rad is None else p.declination_rad
         # the expected horizontal direction of the field in ENU: north turned east by the declination
-        self._mag_ref_angle = 0.5 * math.pi - p.declination_rad
+        self._mag_ref_angle = 0.5 * math.pi - self.declination_rad
         self.reset()
+
+    def set_declination(self, declination_rad: float) -> None:
+        """The world model's declination at the vehicle's place (ignored if the params fix one)."""
+        if self.params.declination_rad is None and math.isfinite(declination_rad):
+            self.declination_rad = declination_rad
+            self._mag_ref_angle = 0.5 * math.pi - declination_rad
 
     def reset(self) -> None:
         self.q: Quat = (1.0, 0.0, 0.0, 0.0)
@@ -122,7 +138,7 @@ class MahonyAttitude:
         self, gyro_flu: Vec3, accel_flu: Vec3, mag_flu: Vec3 | None, *, yaw_rad: float = 0.0
     ) -> None:
         """Set the attitude from one accelerometer (and magnetometer) sample (TRIAD); bias zero."""
-        self.q = attitude_from_accel_mag(accel_flu, mag_flu, declination_rad=self.params.declination_rad,
+        self.q = attitude_from_accel_mag(accel_flu, mag_flu, declination_rad=self.declination_rad,
                                          yaw_rad=yaw_rad)  # fmt: skip
         self.bias = (0.0, 0.0, 0.0)
         self.omega = (gyro_flu[0], gyro_flu[1], gyro_flu[2])

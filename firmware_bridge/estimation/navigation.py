@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from firmware_bridge.estimation.attitude import AttitudeParams, MahonyAttitude
 from firmware_bridge.estimation.position import KalmanPosition, PositionParams
 from firmware_bridge.estimation.protocol import GpsInput, ImuInput, StateEstimate
+from quav_sitl.contracts import geomag
 from quav_sitl.contracts.frames import GeoPoint, geodetic_to_enu, quat_to_euler
 from quav_sitl.lockstep.codec import FIELDS_ACCEL, FIELDS_GYRO, FIELDS_MAG, FIELDS_RESET
 
@@ -93,6 +94,8 @@ class NavigationEstimator:
         if home is not None:
             self._configured_home = home
         self.home: GeoPoint | None = self._configured_home
+        if self.home is not None:  # the heading reference: the world model's declination at the home
+            self.attitude.set_declination(geomag.declination_rad(self.home.lat_deg, self.home.lon_deg))
         self.attitude.reset()
         self.position.reset(baro_offset_known=self.home is not None)
         self.t_us = 0
@@ -253,6 +256,7 @@ class NavigationEstimator:
             return
         if self.home is None:
             self.home = GeoPoint(lat_deg=lat, lon_deg=lon, alt_m=alt)  # later baro heights refer to it
+            self.attitude.set_declination(geomag.declination_rad(lat, lon))
         pos_enu = geodetic_to_enu(self.home, GeoPoint(lat_deg=lat, lon_deg=lon, alt_m=alt))
         dt_gps = 0.0 if self._last_gps_us is None else (t_us - self._last_gps_us) * 1e-6
         pf = self.position

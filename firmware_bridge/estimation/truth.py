@@ -1,9 +1,14 @@
 """`TruthEstimator`: the `Estimator` interface fed by ground truth (``--state-source truth``).
 
 The controller shell decodes HIL_STATE_QUATERNION (or ODOMETRY for the precise position), converts it
-to ENU/FLU with `quav_sitl.contracts.frames` and calls ``update_truth``. ``update_imu`` only keeps the time
-(and
-counts bad samples); ``update_gps`` ignores fixes. Non-finite truth is counted and ignored.
+to ENU/FLU with `quav_sitl.contracts.frames` and calls ``update_truth``. ``update_imu`` keeps the time and
+the HIL_SENSOR gyro (FRD → FLU), and counts bad samples; ``update_gps`` ignores fixes. Non-finite truth is
+counted and ignored.
+
+Body rates come from the gyro (issue 18): a simulator's HIL_STATE_QUATERNION may carry its rates in the
+wrong frame (a real one sends FLU), and PX4 never flies on them either. ``update_truth`` takes rates only
+when its caller passes them (ODOMETRY's float rates, requested by our firmware); without them (None) the
+last gyro sample is the rate.
 """
 
 from __future__ import annotations
@@ -12,7 +17,7 @@ import math
 
 from firmware_bridge.estimation.protocol import GpsInput, ImuInput, StateEstimate
 from quav_sitl.contracts.frames import GeoPoint, quat_to_euler
-from quav_sitl.lockstep.codec import FIELDS_RESET
+from quav_sitl.lockstep.codec import FIELDS_GYRO, FIELDS_RESET
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
@@ -39,6 +44,7 @@ class TruthEstimator:
         self._vel: Vec3 = _ZERO3
         self._q: Quat = (1.0, 0.0, 0.0, 0.0)
         self._omega: Vec3 = _ZERO3
+        self._gyro: Vec3 | None = None  # the last HIL_SENSOR gyro, FLU
         self._have = False
 
     @property
@@ -53,13 +59,22 @@ class TruthEstimator:
             self.rejected_imu += 1
             return
         self.t_us = int(t)
+        if (int(sample.fields_updated) & FIELDS_GYRO) == FIELDS_GYRO:
+            g = (float(sample.xgyro), -float(sample.ygyro), -float(sample.zgyro))  # FRD → FLU
+            if all(abs(v) <= 35.0 for v in g):  # also False for NaN
+                self._gyro = g
+                self._omega = g
 
     def update_gps(self, sample: GpsInput) -> None:
         """Truth needs no GPS."""
 
-    def update_truth(self, pos_enu_m: Vec3, vel_enu_mps: Vec3, q_wxyz: Quat, omega_body_rad_s: Vec3) -> None:
-        """Ground truth in ENU/FLU (q_wxyz body FLU → world ENU, normalised here)."""
-        values = (*pos_enu_m, *vel_enu_mps, *q_wxyz, *omega_body_rad_s)
+    def update_truth(
+        self, pos_enu_m: Vec3, vel_enu_mps: Vec3, q_wxyz: Quat, omega_body_rad_s: Vec3 | None = None
+    ) -> None:
+        """Ground truth in ENU/FLU (q_wxyz body FLU → world ENU, normalised here); ``omega_body_rad_s``
+        None: the rates are the gyro's."""
+        omega = omega_body_rad_s if omega_body_rad_s is not None else (self._gyro or self._omega)
+        values = (*pos_enu_m, *vel_enu_mps, *q_wxyz, *omega)
         if len(values) != 13 or not all(math.isfinite(v) for v in values):
             self.rejected_truth += 1
             return
@@ -73,7 +88,7 @@ class TruthEstimator:
         self._pos = (float(pos_enu_m[0]), float(pos_enu_m[1]), float(pos_enu_m[2]))
         self._vel = (float(vel_enu_mps[0]), float(vel_enu_mps[1]), float(vel_enu_mps[2]))
         self._q = (w / n, x / n, y / n, z / n)
-        self._omega = (float(omega_body_rad_s[0]), float(omega_body_rad_s[1]), float(omega_body_rad_s[2]))
+        self._omega = (float(omega[0]), float(omega[1]), float(omega[2]))
         self._have = True
 
     def estimate(self) -> StateEstimate:

@@ -91,14 +91,14 @@ class Commands:
         self,
         commander: cmdr.Commander,
         *,
-        home: frames.GeoPoint,
+        home: Callable[[], frames.GeoPoint],
         streams: list[dict[int, Stream]],
         build: Callable[[int, float], Any],
         plant_live: Callable[[float], bool],
         setpoints_live: Callable[[float], bool],
     ) -> None:
         self.commander = commander
-        self.home = home
+        self._home = home  # asked each time: the firmware's datum can move at its first fix
         self.streams = streams
         self.build = build
         self.plant_live = plant_live
@@ -118,6 +118,10 @@ class Commands:
             mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: self._message_interval,
             mavlink.MAV_CMD_GET_MESSAGE_INTERVAL: self._message_interval,
         }
+
+    @property
+    def home(self) -> frames.GeoPoint:
+        return self._home()
 
     def run(self, command: int, params: list[float], link: int, now: float) -> CommandResult:
         handler = self.handlers.get(command)

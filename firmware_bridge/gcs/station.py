@@ -100,7 +100,7 @@ class GroundStation:
         self.firmware = firmware
         self.commander: cmdr.Commander = firmware.commander
         self.system_id = firmware.vehicle_id
-        self.home = firmware.home if home is None else home
+        self._home = home  # None: the firmware's datum, which its first fix may move (docs/design.md §5)
         self.clock = clock
         self.links = GcsLinks(urls, system_id=self.system_id, signing_key=signing_key, tlog=tlog)
         self.params = ParameterTable(
@@ -124,7 +124,7 @@ class GroundStation:
         self.failsafes = Failsafes(self.commander)
         self.commands = Commands(
             self.commander,
-            home=self.home,
+            home=lambda: self.home,
             streams=self.streams,
             build=self._build,
             plant_live=self._plant_live,
@@ -139,6 +139,11 @@ class GroundStation:
         self._warned: set[str] = set()
 
     # ------------------------------------------------------------------ the loop's entry points
+
+    @property
+    def home(self) -> frames.GeoPoint:
+        """The geodetic point local positions are about: the firmware's, unless one was given."""
+        return self.firmware.home if self._home is None else self._home
 
     def service(self, now: float | None = None) -> None:
         now = self.clock() if now is None else now

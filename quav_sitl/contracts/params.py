@@ -555,6 +555,7 @@ class SpiralReference:
     center_enu_m: Vec3
     climb_mps: float
     yaw_rad: float
+    anchor: Literal["home", "start"] = "home"  # see HoverReference
 
     def __post_init__(self) -> None:
         _non_negative("radius_m", self.radius_m)
@@ -565,6 +566,8 @@ class HoverReference:
     kind: Literal["hover"]
     pos_enu_m: Vec3
     yaw_rad: float = 0.0
+    # where the references are: "home" (the scenario's geodetic home) or "start" (the start point)
+    anchor: Literal["home", "start"] = "home"
 
 
 @dataclass(frozen=True)
@@ -575,6 +578,7 @@ class WaypointsReference:
     points_enu_m: tuple[Vec3, ...]
     speed_mps: float
     yaw_rad: float = 0.0
+    anchor: Literal["home", "start"] = "home"  # see HoverReference
 
     def __post_init__(self) -> None:
         if len(self.points_enu_m) < 2:

@@ -11,7 +11,6 @@ and, with ``--record``, to a CSV file, at the scenario's telemetry rate in sim t
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import logging
 import os
 import socket
@@ -23,19 +22,19 @@ from pathlib import Path
 from typing import Any
 
 from quav_sitl.contracts import schema
-from quav_sitl.contracts.config import ConfigError, InvalidValue
+from quav_sitl.contracts.config import InvalidValue
 from quav_sitl.contracts.params import load_setup
 from quav_sitl.contracts.recording import CsvRecordingWriter
 from quav_sitl.lockstep import codec
 from quav_sitl.lockstep.core import SimulatorCore
 from quav_sitl.tools.options import (
     build_config,
-    home_from_environment,
     parse_home,
     plant_home,
     plant_port,
     speed_argument,
     vehicle_id,
+    with_environment_home,
 )
 from quav_sitl.tools.zenoh_io import ZenohOptions
 
@@ -368,15 +367,3 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     return main(with_environment_home(build_config(PlantConfig, args), os.environ))
-
-
-def with_environment_home(config: PlantConfig, environ: Any) -> PlantConfig:
-    """``config`` with PX4's PX4_HOME_LAT/LON/ALT as its home when none was given (--home, --config,
-    --set); a bad variable is a ConfigError (one line, exit 2)."""
-    if config.home is not None:
-        return config
-    try:
-        home = home_from_environment(environ)
-    except ValueError as exc:
-        raise ConfigError(f"bad home in the environment: {exc}") from None
-    return config if home is None else dataclasses.replace(config, home=home)

@@ -17,10 +17,11 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal, TypeVar
 
-from quav_sitl.contracts.config import from_mapping, merge, overrides_to_mapping, read_toml
+from quav_sitl.contracts.config import ConfigError, from_mapping, merge, overrides_to_mapping, read_toml
 from quav_sitl.contracts.frames import ZURICH, GeoPoint, enu_to_geodetic
 
 T = TypeVar("T")
+_WithHome = TypeVar("_WithHome", bound=Any)  # a frozen config dataclass with a ``home: str | None``
 
 LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
 
@@ -119,6 +120,18 @@ def home_from_environment(environ: Mapping[str, str]) -> str | None:
 def plant_home(instance: int, home: str | None = None) -> GeoPoint:
     """Vehicle ``instance``'s home: the given ``LAT,LON,ALT`` as is, else `home_for_instance`."""
     return home_for_instance(instance) if home is None else parse_home(home)
+
+
+def with_environment_home(config: _WithHome, environ: Mapping[str, str]) -> _WithHome:
+    """``config`` with PX4's PX4_HOME_LAT/LON/ALT as its home when none was given (--home, --config,
+    --set); a bad variable is a ConfigError (one line, exit 2). For `quav plant` and `quav controller`."""
+    if config.home is not None:
+        return config
+    try:
+        home = home_from_environment(environ)
+    except ValueError as exc:
+        raise ConfigError(f"bad home in the environment: {exc}") from None
+    return config if home is None else dataclasses.replace(config, home=home)
 
 
 def plant_port(instance: int, port: int | None = None) -> int:
