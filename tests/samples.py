@@ -48,3 +48,23 @@ def wait_until(condition: Callable[[], bool], what: str, timeout_s: float) -> No
         if time.monotonic() > deadline:
             raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for {what}")
         time.sleep(0.02)
+
+
+def logged_counts(log: str, label: str) -> dict[str, int]:
+    """The counters a process logged at exit as ``<label> {'kind': n, ...}`` (the last such line), parsed
+    as numbers, so that a test asserts on counts rather than on the text of a dict's repr."""
+    import ast
+
+    start = log.rfind(label + " {")
+    if start < 0:
+        raise AssertionError(f"no {label!r} in the log: {log[-2000:]}")
+    text = log[start + len(label) + 1 :]
+    depth = 0
+    for end, char in enumerate(text):
+        depth += char == "{"
+        depth -= char == "}"
+        if depth == 0:
+            counts = ast.literal_eval(text[: end + 1])
+            assert isinstance(counts, dict), counts
+            return {str(k): int(v) for k, v in counts.items()}
+    raise AssertionError(f"unterminated {label!r} in the log")

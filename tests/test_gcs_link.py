@@ -365,7 +365,8 @@ def test_with_signing_an_unsigned_arm_is_refused_and_a_signed_one_accepted(tmp_p
         s.stop()
     log = s.log()
     assert "rejected unsigned" in log and "rejected bad_signature" in log
-    assert "'rejected_unsigned': 1" in log and "'rejected_bad_signature': 1" in log
+    counts = samples.logged_counts(log, "; links")  # the links' counters at exit
+    assert counts["rejected_unsigned"] == 1 and counts["rejected_bad_signature"] == 1
 
 
 def test_tlog_reads_back_with_pymavlink(tmp_path: Path) -> None:

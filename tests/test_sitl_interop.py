@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import samples
 from foreign_sim import ForeignSim, serve_tcp
 
 from quav_sitl.contracts import frames, params
@@ -97,7 +98,9 @@ def test_controller_flies_a_px4_convention_simulator_to_a_hover_setpoint(tmp_pat
     assert result["mode"] == codec.MODE_ARMED
     distance = math.dist(result["final"], SETPOINT)
     assert distance < 0.1, (result["final"], err[-1500:])
-    assert "'truth_after_sensor': 1" in err  # it noticed the truth comes after HIL_SENSOR and waited for it
+    assert (
+        samples.logged_counts(err, "counters")["truth_after_sensor"] == 1
+    )  # it noticed the truth comes after HIL_SENSOR and waited for it
 
 
 # ------------------------------------------------------------------ the foreign simulator double (issue 18)

@@ -169,7 +169,7 @@ def test_controller_killed_mid_flight_then_a_new_one_resumes_and_holds(
     # random walk, so the point it holds is that far from the truth (0.64 m seen once in CI)
     assert np.linalg.norm(p_end - p0) < (0.3 if state_source == "truth" else 1.0)
     assert rec.data["pos_enu_m_2"][join:].min() > 1.0  # never fell
-    assert "'joined_in_flight': 1" in errs[1]
+    assert samples.logged_counts(errs[1], "counters")["joined_in_flight"] == 1
 
 
 @pytest.mark.slow
@@ -193,7 +193,7 @@ def test_plant_killed_then_restarted_controller_reconnects_and_reinitialises(tmp
             plant.kill()
     ctrl.send_signal(signal.SIGINT)
     (err,) = _finish(ctrl, timeout=5)
-    assert "'runs': 2" in err  # re-initialised on the new run's reset bit
+    assert samples.logged_counts(err, "counters")["runs"] == 2  # re-initialised on the new run's reset bit
     rec = read_csv_recording(truth2)
     assert rec.data["t_us"][-1] == 3_000_000
     assert abs(rec.data["pos_enu_m_2"][-1] - 2.3) < 0.1  # flying the spiral's climb again from t = 0

@@ -200,7 +200,7 @@ def test_stall_then_reconnect_resumes_the_same_run(plant_process) -> None:
     _, err = proc.communicate(timeout=5)
     assert proc.returncode == 0
     assert "lockstep stall: no answer to t=0.200 s" in err
-    assert "'connections': 2" in err
+    assert samples.logged_counts(err, "counters")["connections"] == 2
 
 
 def test_bad_input_on_the_plant_port_is_counted_and_ignored(plant_process) -> None:
@@ -234,7 +234,8 @@ def test_bad_input_on_the_plant_port_is_counted_and_ignored(plant_process) -> No
     assert proc.returncode == 0, err
     for kind in ("bad_data", "stale_answers", "invalid_controls", "ignored_messages"):
         assert err.count(f"rejected input from the controller: {kind}") == 1  # logged once per kind
-    assert "'stale_answers': 1" in err and "'invalid_controls': 1" in err
+    counts = samples.logged_counts(err, "counters")
+    assert counts["stale_answers"] == 1 and counts["invalid_controls"] == 1
 
 
 def test_plant_exits_zero_on_sigint_while_waiting(plant_process) -> None:
