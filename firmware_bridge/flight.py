@@ -5,8 +5,14 @@ HIL_SENSOR it updates the state estimate (or takes the truth that came with the 
 reference, runs the controller and the allocation, and answers with exactly one HIL_ACTUATOR_CONTROLS
 carrying that HIL_SENSOR's ``time_usec`` (docs/design.md §5). No sockets, clocks or files: the process shell
 (`firmware_bridge.controller`) and the loopback harness (`firmware_bridge.lockstep.loopback`) do the I/O,
-which is
-why a SITL run and an in-process run of the same scenario and seed are the same flight, bit for bit.
+which is why a SITL run and an in-process run of the same scenario and seed are the same flight, bit for
+bit.
+
+`FlightSoftware` is the tick's conductor: it handles the link (RUN_ID, HOLD .. RUN_T0 and held ticks, the
+order of a tick's messages, truth after HIL_SENSOR), starts runs, and calls on one module per job:
+`flight_sources` (the origin, the ground truth, synthesised sensors, the source log, the run's anchored
+start), `flight_join` (joining a run in flight), `flight_control` (commander, controller, allocation) and
+`flight_telemetry` (the telemetry sample). None of them imports this module.
 
 The frame (issue 18, `firmware_bridge.estimation.frame`): the firmware's local origin is the first valid
 HIL_GPS fix, or the first HIL_STATE_QUATERNION when no HIL_GPS comes, as PX4's; a run does not start before
@@ -32,7 +38,6 @@ disarmed.
 from __future__ import annotations
 
 import logging
-import math
 from collections import Counter
 from typing import Any
 
@@ -44,30 +49,23 @@ from firmware_bridge.control import make_controller
 from firmware_bridge.control.airframe import gains_for_airframe
 from firmware_bridge.control.allocation import Allocator
 from firmware_bridge.control.protocol import ControlCommand, ReferencePoint, VehicleState
-from firmware_bridge.estimation import gps_input_from_message, imu_input_from_message, make_estimator
+from firmware_bridge.estimation import imu_input_from_message, make_estimator
 from firmware_bridge.estimation.frame import LocalFrame
-from firmware_bridge.estimation.synthetic import GroundTruth, SensorSynthesiser
+from firmware_bridge.estimation.synthetic import SensorSynthesiser
+from firmware_bridge.flight_control import ControlStep
+from firmware_bridge.flight_join import JoinInFlight
+from firmware_bridge.flight_sources import SensorSources, anchored_start
+from firmware_bridge.flight_telemetry import telemetry_sample
 from firmware_bridge.settings import FlightSettings
-from firmware_bridge.trajectories import Trajectory, from_params, shifted
+from firmware_bridge.trajectories import Trajectory
 from quav_sitl.contracts import frames, schema
 from quav_sitl.contracts.params import Setup
 from quav_sitl.lockstep import codec
 
 __all__ = ["MODE_LOITER", "MODE_MISSION", "FlightSoftware", "Hold"]
 
-AIRBORNE_HEIGHT_M = 0.3  # above this (or moving faster than AIRBORNE_SPEED_MPS) a joining controller holds
-AIRBORNE_SPEED_MPS = 0.5
-# A controller that joins in flight first holds a known thrust this long (about four motor time
-# constants) and measures the vehicle's mass from the specific force it produces: its mass estimate
-# must not start from the configured take-off mass after a payload change (a vehicle that dropped
-# from 3.5 to 0.9 kg was lost within 2 s when it did).
-JOIN_HOLD_S = 0.1
-JOIN_MEASURE_S = 0.04  # the hold's last part, once the rotors have settled, is what is averaged
-
-
 log = logging.getLogger("quav.controller.firmware")
 
-_FIELDS_SENSED = codec.FIELDS_ACCEL | codec.FIELDS_GYRO | codec.FIELDS_MAG | codec.FIELDS_BARO
 _TICK_MESSAGES = frozenset(
     {codec.MSG_HIL_SENSOR, codec.MSG_HIL_GPS, codec.MSG_ODOMETRY, codec.MSG_HIL_STATE_QUATERNION}
 )
@@ -121,14 +119,15 @@ class FlightSoftware:
         if rng is None:
             rng = np.random.default_rng(np.random.SeedSequence(sc.seed, spawn_key=(18,)))
         self.synthesiser = SensorSynthesiser(rng)
-        self.sources: dict[str, str] = {}  # where each quantity comes from (logged once per change)
-        self._source_key: Any = None
-        self._truth: GroundTruth | None = None  # the last HIL_STATE_QUATERNION (for synthesised sensors)
-        self._real_gps = False  # a HIL_GPS came on this connection: no GPS is synthesised
-        self._truth_off_sent = False
         self._run_pending = False  # a new run waits for the frame's origin
-        self._odometry_start: tuple[float, float, float] | None = None
         self.counters: Counter[str] = Counter()
+        self.sensor_us = {"accel": -1, "gyro": -1, "mag": -1, "baro": -1, "gps": -1}  # last update, sim µs
+        # the origin offers, ground truth, synthesised sensors, the source log (`flight_sources`)
+        self._sensors = SensorSources(
+            self.synthesiser, state_source=state_source, estimator=self.estimator, frame=self.frame,
+            sensor_us=self.sensor_us, counters=self.counters,
+        )  # fmt: skip
+        self.sources = self._sensors.sources  # where each quantity comes from (logged once per change)
         self.run_id = 0
         self.settings = settings if settings is not None else FlightSettings()
         vehicle = setup.vehicle
@@ -137,11 +136,12 @@ class FlightSoftware:
             motor=vehicle.motor if sc.mode == "realistic" else None,
             hover_thrust_n=vehicle.mass_kg * vehicle.gravity_mps2,
         )
-        self._idle = False
+        self._control = ControlStep(
+            self.commander, self.controller, self.allocator, n_motors=self.n_motors, dt_s=self.dt_s
+        )  # the control step (`flight_control`)
         self._join_pending = False  # joined a run in flight; deciding once the estimator is initialised
-        self._join_hold: list[tuple[float, float]] = []  # (thrust held N, specific force m/s²) per tick
+        self._join = JoinInFlight(self.dt_s)  # its thrust hold (`flight_join`)
         self.join_mass_kg: float | None = None  # what the hold measured, if anything
-        self.sensor_us = {"accel": -1, "gyro": -1, "mag": -1, "baro": -1, "gps": -1}  # last update, sim µs
         self.started = False  # seen the first HIL_SENSOR of this connection's run
         self.tick = 0
         self.last_command: ControlCommand | None = None
@@ -188,7 +188,8 @@ class FlightSoftware:
         if self.state_source == "truth":
             return out + codec.encode_message_interval(self.mav, codec.MSG_ODOMETRY, self.tick_us)
         # the estimator needs no truth, unless the simulator lacks GPS, mag or baro and they are to be
-        # synthesised from it: HIL_STATE_QUATERNION is turned off once a tick showed all of them (_on_sensor)
+        # synthesised from it: HIL_STATE_QUATERNION is turned off once a tick showed all of them
+        # (`SensorSources.take`)
         return out
 
     @property
@@ -204,10 +205,7 @@ class FlightSoftware:
         self._deferred_sensor = None
         self.plant_holding = False
         self._tick_messages.clear()  # a half tick from the last connection is not this one's
-        self._truth = None
-        self._real_gps = False
-        self._truth_off_sent = False
-        self._source_key = None
+        self._sensors.on_connect()
         return self.hello()
 
     def handle(self, msg: Any) -> bytes:
@@ -274,118 +272,56 @@ class FlightSoftware:
             frame.reset()
             self._run_pending = True
             self.started = True
-        gps_now = False
-        for earlier in self._tick_messages:  # this tick's fix and truth: the origin, the ground truth
-            kind = earlier.get_msgId()
-            if kind == codec.MSG_HIL_GPS:
-                gps_now = self._real_gps = True
-                if not frame.ready:
-                    frame.offer_gps(earlier.fix_type, earlier.lat, earlier.lon, earlier.alt)
-            elif kind == codec.MSG_HIL_STATE_QUATERNION:
-                self._truth = GroundTruth(earlier)
-                if not frame.ready:
-                    frame.offer_state(earlier.lat, earlier.lon, earlier.alt)
-        if not frame.ready and self._run_pending:
+        sensors = self._sensors
+        gps_now = sensors.offer(self._tick_messages)  # this tick's fix and truth: the origin, the truth
+        if not frame.ready and self._run_pending:  # a run's first ticks before any: nothing flown
             self._tick_messages.clear()
-            return self._await_origin(wire_us)
+            sensors.await_origin()
+            return codec.encode_actuators(self.mav, wire_us, (0.0,) * self.n_motors, armed=False)
         if frame.ready and frame.datum != self.home:
             self._set_datum(frame.datum)
         if self._run_pending:
             self._run_pending = False
             self._start_run()
         joining = not self.started  # first tick of a connection to a run in progress
-        if (fields & _FIELDS_SENSED) != _FIELDS_SENSED:  # what the simulator does not send, from its truth
-            imu = self.synthesiser.fill(imu, self._truth)
-            fields = imu.fields_updated
-        truth = self._truth
-        synthetic_gps = None if self._real_gps or truth is None else self.synthesiser.gps(t_us, truth)
-        seen = self.sensor_us
-        if fields & codec.FIELDS_ACCEL:
-            seen["accel"] = t_us
-        if fields & codec.FIELDS_GYRO:
-            seen["gyro"] = t_us
-        if fields & codec.FIELDS_MAG:
-            seen["mag"] = t_us
-        if fields & codec.FIELDS_BARO:
-            seen["baro"] = t_us
-        t_s = t_us / 1e6
-        sent = msg.fields_updated & _FIELDS_SENSED
-        key = (sent, self._real_gps, self._have_odometry, self._truth is not None)
-        if key != self._source_key:
-            self._source_key = key
-            self._note_sources(sent)
+        # what the simulator does not send, from its truth; the sources logged when they change
+        imu, synthetic_gps, truth_off = sensors.take(imu, gps_now, self._have_odometry, self.home)
         out = b""
-        if (
-            not self._truth_off_sent and self.state_source == "estimate" and gps_now
-            and sent == _FIELDS_SENSED
-        ):  # fmt: skip
-            self._truth_off_sent = True  # the simulator sends every sensor: the estimator needs no truth
+        if truth_off:  # the simulator sends every sensor: the estimator needs no truth
             out = codec.encode_message_interval(self.mav, codec.MSG_HIL_STATE_QUATERNION, -1)
         self.estimator.update_imu(imu, self.dt_s)  # the Estimator protocol's order: IMU, then the tick's GPS
         for earlier in self._tick_messages:
-            self._apply(earlier)
+            sensors.apply(earlier, self.t0_us, self._have_odometry, self.home)
         self._tick_messages.clear()
         if synthetic_gps is not None:
             self.estimator.update_gps(synthetic_gps)
-            seen["gps"] = t_us
+            self.sensor_us["gps"] = t_us
         est = self.estimator.estimate()
         if joining:
             self.started = True
             self._join_pending = True
-        if self._join_pending:
-            if not self.estimator.initialised or self._holding(imu):
-                return out + self._await_estimator(imu, wire_us)
+        if self._join_pending:  # joined a run in flight (`flight_join`)
+            join = self._join
+            if not self.estimator.initialised or join.holding(imu, self.home):
+                hover_n = self.commander.hover_thrust_n
+                controls, airborne = join.hold_tick(imu, self.home, self.allocator, hover_n, self.n_motors)
+                self.counters["ticks_awaiting_estimator"] += 1
+                self.tick += 1
+                return out + codec.encode_actuators(self.mav, wire_us, controls, armed=airborne)
             self._join_pending = False
-            self._join_in_flight(est)
-        cmdr = self.commander
-        last = self.last_command
-        u1, m_hat = (0.0, math.nan) if last is None else (last.u1_n, last.mass_hat_kg)
-        cmdr.step(t_s, est.pos_enu_m, est.vel_enu_mps, est.euler_rad[2], u1_n=u1, mass_hat_kg=m_hat)
-        armed = cmdr.armed
-        state = VehicleState(
-            t_s, est.pos_enu_m, est.vel_enu_mps, est.euler_rad, est.euler_rate_rad_s, est.omega_body_rad_s,
-            armed=armed, on_ground=cmdr.landed or not armed,
-        )  # fmt: skip
-        ref = cmdr.reference.sample(t_s)
-        cmdr.last_reference = ref
-        if cmdr.idle:  # armed on the ground, nothing to climb to: motors idle, the controller rests
-            if not self._idle:
-                self.controller.reset()
-                self._idle = True
-            cmd = ControlCommand(cmdr.idle_thrust_n(), (0.0, 0.0, 0.0))
-        else:
-            self._idle = False
-            cmd = self.controller.update(state, ref)
-        allocation = self.allocator.allocate(cmd.u1_n, cmd.torque_flu_nm)
-        controls = allocation.controls if armed else (0.0,) * self.n_motors
-        cmdr.after_tick(controls, self.dt_s)
+            self.join_mass_kg = join.take_over(est, self.controller, self.commander)
+            self.counters["joined_in_flight"] += 1
+        state, ref, cmd, allocation, controls = self._control.step(t_us / 1e6, est, self.last_command)
         self.last_command, self.last_controls, self.last_state = cmd, controls, state
         self.last_reference, self.last_allocation = ref, allocation
         if self.telemetry_every and self.tick % self.telemetry_every == 0:
-            self.telemetry.append(self._telemetry(t_us, state, ref, cmd, controls))
+            sample = telemetry_sample(
+                self.vehicle_id, self.run_id, self.tick, t_us, state, ref, cmd, controls, self.armed,
+                self.mode, self.state_source,
+            )  # fmt: skip
+            self.telemetry.append(sample)
         self.tick += 1
         return out + codec.encode_actuators(self.mav, wire_us, controls, armed=self.armed)
-
-    def _airborne_by_baro(self, imu: Any) -> bool:
-        return bool(imu.pressure_alt - self.home.alt_m > AIRBORNE_HEIGHT_M)
-
-    def _holding(self, imu: Any) -> bool:
-        """Whether a joining controller is still in its thrust hold (airborne, shorter than JOIN_HOLD_S)."""
-        return self._airborne_by_baro(imu) and len(self._join_hold) < round(JOIN_HOLD_S / self.dt_s)
-
-    def _await_estimator(self, imu: Any, wire_us: int) -> bytes:
-        """Joining a run in flight, before the estimator has its first GPS fix (at most one GPS period)
-        and for at least JOIN_HOLD_S: if the barometer says airborne, hold the nominal hover thrust level
-        and record the specific force it produces (`_measured_mass_kg`); on the ground, motors off."""
-        airborne = self._airborne_by_baro(imu)
-        controls = (0.0,) * self.n_motors
-        if airborne:
-            allocation = self.allocator.allocate(self.commander.hover_thrust_n, (0.0, 0.0, 0.0))
-            controls = allocation.controls
-            self._join_hold.append((allocation.wrench[0], -imu.zacc))  # FRD: thrust is along -z
-        self.counters["ticks_awaiting_estimator"] += 1
-        self.tick += 1
-        return codec.encode_actuators(self.mav, wire_us, controls, armed=airborne)
 
     def _truth_order(self, msg: Any) -> bytes:
         """Our plant sends a tick's truth before its HIL_SENSOR. A simulator that sends it after (as
@@ -405,86 +341,15 @@ class FlightSoftware:
             self.counters["truth_after_sensor"] += 1
         return b""
 
-    def _apply(self, msg: Any) -> None:
-        msg_id = msg.get_msgId()
-        if msg_id == codec.MSG_HIL_GPS:
-            gps = gps_input_from_message(msg)
-            if self.t0_us:
-                gps = gps._replace(time_usec=gps.time_usec - self.t0_us)
-            self.estimator.update_gps(gps)
-            if msg.fix_type >= 3:
-                self.sensor_us["gps"] = gps.time_usec
-            return
-        if self.state_source != "truth":
-            return
-        if msg_id == codec.MSG_ODOMETRY:
-            # ODOMETRY is local NED about the simulator's own home: ours is the scenario's home. Anchored at
-            # the start, it is taken relative to where the first ODOMETRY put the vehicle (the start point).
-            truth = codec.decode_odometry(msg)
-            pos = truth.pos_enu_m
-            if self.frame.anchor == "start" or self.frame.refusal is not None:
-                if self._odometry_start is None:
-                    self._odometry_start = pos
-                o = self._odometry_start
-                pos = (pos[0] - o[0], pos[1] - o[1], pos[2] - o[2])
-            self.estimator.update_truth(pos, truth.vel_enu_mps, truth.q_wxyz, truth.omega_body_rad_s)
-        elif not self._have_odometry:  # HIL_STATE_QUATERNION: only while no ODOMETRY comes
-            truth = codec.decode_state_quaternion(msg, self.home)
-            # never its rates (a simulator may send them in FLU): the HIL_SENSOR gyro's
-            self.estimator.update_truth(truth.pos_enu_m, truth.vel_enu_mps, truth.q_wxyz, None)
-
     def _set_datum(self, datum: frames.GeoPoint) -> None:
         """Local positions from now on are about ``datum`` (the frame's origin, for references anchored at
         the start point or a refused origin; the scenario's home otherwise, which needs no call)."""
         self.home = datum
         self.estimator.reset(home=datum)
-        self._odometry_start = None
-
-    def _await_origin(self, wire_us: int) -> bytes:
-        """A run's first ticks before any fix or ground truth: motors off, disarmed, nothing flown."""
-        if not self.counters["ticks_awaiting_origin"]:
-            log.info("waiting for the first GPS fix or HIL_STATE_QUATERNION to set the local origin")
-        self.counters["ticks_awaiting_origin"] += 1
-        return codec.encode_actuators(self.mav, wire_us, (0.0,) * self.n_motors, armed=False)
-
-    def _note_sources(self, sent: int) -> None:
-        """Log once where each quantity comes from (again only when that changes). ``sent``: the
-        HIL_SENSOR groups the simulator itself filled in."""
-        truth_mode = self.state_source == "truth"
-        truth_msg = "ODOMETRY" if self._have_odometry else "HIL_STATE_QUATERNION"
-        have_truth = self._truth is not None
-        nowhere = "nowhere (no HIL_STATE_QUATERNION to synthesise it from)"
-
-        def source(group: int, module: str) -> str:
-            if (sent & group) == group:
-                return "HIL_SENSOR"
-            return f"synthesised from HIL_STATE_QUATERNION (as PX4's {module})" if have_truth else nowhere
-
-        synthesised_gps = "synthesised from HIL_STATE_QUATERNION (as PX4's sensor_gps_sim)"
-        gps = "HIL_GPS" if self._real_gps else synthesised_gps if have_truth else nowhere
-        quantities = {
-            "position and velocity": truth_msg if truth_mode else "the estimator on the GPS and the IMU",
-            "attitude": truth_msg if truth_mode else "the estimator on the IMU and the magnetometer",
-            "body rates": "ODOMETRY" if truth_mode and self._have_odometry else "the HIL_SENSOR gyro",
-            "GPS": gps,
-            "magnetometer": source(codec.FIELDS_MAG, "sensor_mag_sim"),
-            "barometer": source(codec.FIELDS_BARO, "sensor_baro_sim"),
-        }
-        declination = getattr(getattr(self.estimator, "attitude", None), "declination_rad", None)
-        if declination is not None:
-            d = self.home
-            quantities["declination"] = (
-                f"the world magnetic model at {d.lat_deg:.5f}, {d.lon_deg:.5f}: "
-                f"{math.degrees(declination):.2f}°"
-            )
-        for name, where in quantities.items():
-            if self.sources.get(name) != where:
-                self.sources[name] = where
-                log.info("%s from %s", name, where)
+        self._sensors.odometry_start = None
 
     def _start_run(self) -> None:
         sc = self.setup.scenario
-        frame = self.frame
         self.estimator.reset(home=self.home)
         self.synthesiser.reset()
         self.controller.reset()
@@ -492,73 +357,12 @@ class FlightSoftware:
         self.started = True
         self.counters["runs"] += 1
         self._join_pending = False
-        self._join_hold.clear()
-        self._odometry_start = None
-        log.info("%s", frame.summary())
-        p = sc.initial.pos_enu_m
-        offset = frame.reference_offset_enu_m
-        trajectory = self._trajectory if self._trajectory is not None else from_params(sc.reference)
-        initial = (p[0] + offset[0], p[1] + offset[1], p[2] + offset[2])
-        autostart = sc.autostart
-        if frame.refusal is not None:  # never a fly-away: on the ground, disarmed, where the vehicle is
-            log.error("%s", frame.refusal)
-            self.counters["takeoff_refused"] += 1
-            autostart, initial = False, frame.origin_enu_m()
+        self._join.reset()
+        self._sensors.odometry_start = None
+        autostart, trajectory, initial = anchored_start(self.frame, sc, self._trajectory, self.counters)
         self.commander.start_run(
-            autostart=autostart, trajectory=shifted(trajectory, offset), initial_enu_m=initial,
-            yaw_rad=sc.initial.euler_rad[2],
-        )  # fmt: skip
-
-    def _measured_mass_kg(self) -> float | None:
-        """The mass the thrust hold shows: thrust / specific force over the hold's last JOIN_MEASURE_S
-        (Newton along the thrust axis, drag neglected); None without a settled hold."""
-        n = max(1, round(JOIN_MEASURE_S / self.dt_s))
-        # each tick's IMU answers the thrust commanded one tick earlier: pair force k with thrust k-1
-        pairs = [(self._join_hold[k - 1][0], self._join_hold[k][1]) for k in range(1, len(self._join_hold))]
-        if len(pairs) < n + 1:
-            return None
-        thrust = sum(t for t, _ in pairs[-n:]) / n
-        force = sum(f for _, f in pairs[-n:]) / n
-        if not (math.isfinite(thrust) and math.isfinite(force)) or force < 1.0:  # falling, not held
-            return None
-        return thrust / force
-
-    def _join_in_flight(self, est: Any) -> None:
-        """docs/design.md §5: a controller started mid-run holds where the vehicle is if it is airborne, with
-        its mass estimate (the SMC's m̂) from the thrust hold rather than the configured take-off mass."""
-        self.controller.reset()
-        self.join_mass_kg = self._measured_mass_kg()
-        self._join_hold.clear()
-        set_mass = getattr(self.controller, "set_mass_estimate", None)
-        if self.join_mass_kg is not None and set_mass is not None:
-            set_mass(self.join_mass_kg)
-        self.counters["joined_in_flight"] += 1
-        v = est.vel_enu_mps
-        airborne = est.pos_enu_m[2] > AIRBORNE_HEIGHT_M or math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2) > (
-            AIRBORNE_SPEED_MPS
+            autostart=autostart, trajectory=trajectory, initial_enu_m=initial, yaw_rad=sc.initial.euler_rad[2]
         )
-        self.commander.join(est.pos_enu_m, est.euler_rad[2], airborne=airborne)
-
-    def _telemetry(
-        self,
-        t_us: int,
-        state: VehicleState,
-        ref: ReferencePoint,
-        cmd: ControlCommand,
-        controls: tuple[float, ...],
-    ) -> schema.Telemetry:
-        p, r = state.pos_enu_m, ref.pos_enu_m
-        e = (p[0] - r[0], p[1] - r[1], p[2] - r[2])
-        mass = cmd.mass_hat_kg if math.isfinite(cmd.mass_hat_kg) else None
-        d_hat = cmd.d_hat_f_n if all(math.isfinite(x) for x in cmd.d_hat_f_n) else None
-        return schema.Telemetry(
-            vehicle=self.vehicle_id, run_id=self.run_id, seq=self.tick, t_s=t_us / 1e6, t_us=t_us,
-            pos_enu_m=p, vel_enu_mps=state.vel_enu_mps, ref_enu_m=r, err_enu_m=e,
-            err_norm_m=math.sqrt(e[0] ** 2 + e[1] ** 2 + e[2] ** 2), euler_rad=state.euler_rad,
-            euler_cmd_rad=cmd.euler_cmd_rad, u1_n=cmd.u1_n, u2_nm=cmd.u2_nm, mass_hat_kg=mass,
-            d_hat_f_n=d_hat, sigma1=cmd.sigma1, sigma2=cmd.sigma2, motor_cmd=controls, armed=self.armed,
-            mode=self.mode, state_source=self.state_source,
-        )  # fmt: skip
 
     def take_telemetry(self) -> list[schema.Telemetry]:
         out, self.telemetry = self.telemetry, []
