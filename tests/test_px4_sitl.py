@@ -47,7 +47,15 @@ def test_px4_arms_takes_off_holds_and_lands_on_the_plant() -> None:
     truth = read_csv_recording(flight["truth_csv"])
     z = truth.data["pos_enu_m_2"]
     assert z.max() > 1.0, "PX4 never left the ground"
-    # the hold: the last 10 s before the land command, in the plant's truth
+    assert flight["reposition"] == 0
+    # the hold at 2.5 m, in the plant's truth, for 10 s; PX4's own height estimate steady meanwhile (it
+    # reads ~0.5 m low here: EKF2's height from our baro and GPS noise, see the README's "Use with PX4")
     hold = np.array([alt for _, alt in flight["hold"]])
-    assert hold.max() - hold.min() < 0.6, flight["hold"]
+    assert len(hold) > 50 and hold.max() - hold.min() < 0.3, flight["hold"]
+    near = np.abs(z - 2.5) < 0.4
+    longest, run = 0, 0
+    for inside in near:
+        run = run + 1 if inside else 0
+        longest = max(longest, run)
+    assert longest / 50 >= 10.0, f"the truth stayed within 0.4 m of 2.5 m for {longest / 50:.1f} s only"
     assert z[-1] < 0.05 and not flight["armed_after"]  # landed and disarmed itself

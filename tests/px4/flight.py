@@ -21,6 +21,8 @@ from pathlib import Path
 
 from pymavlink import mavutil
 
+TARGET_M = 2.5  # the hold's height above home
+
 
 def _px4(binary: Path, work: Path) -> subprocess.Popen:
     build = binary.resolve().parents[1]  # build/px4_sitl_default
@@ -83,6 +85,14 @@ def main(binary: Path, quav: str) -> dict:
         nan = float("nan")
         result["takeoff"] = _command(gcs, mavutil.mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, nan, nan, nan, nan)
         result["climb"] = _altitudes(gcs, 12)
+        # PX4 ends AUTO.TAKEOFF within NAV_MC_ALT_RAD (0.8 m) of MIS_TAKEOFF_ALT (2.5 m) and loiters where it
+        # is; a reposition to home + 2.5 m, as a ground station's "go to altitude", holds it at 2.5 m
+        pos = gcs.recv_match(type="GLOBAL_POSITION_INT", blocking=True, timeout=5)
+        home_amsl_m = (pos.alt - pos.relative_alt) / 1000.0
+        result["reposition"] = _command(
+            gcs, mavutil.mavlink.MAV_CMD_DO_REPOSITION, -1, 1, 0, nan, nan, nan, home_amsl_m + TARGET_M
+        )
+        result["to_target"] = _altitudes(gcs, 10)
         result["hold"] = _altitudes(gcs, 10)
         result["land"] = _command(gcs, mavutil.mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, nan, nan, nan, nan)
         result["descent"] = _altitudes(gcs, 20)
