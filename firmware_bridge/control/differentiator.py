@@ -32,10 +32,10 @@ from dataclasses import dataclass
 from typing import Literal
 
 from firmware_bridge.control.compiled import differentiator_steps as _STEPS
+from firmware_bridge.control.compiled import python_steps
 
 _K1 = 4.0 * 2.0 ** (3.0 / 5.0)  # (eq. 59): 2^{3/5}·4
 _K2 = 4.0
-_P97 = 9.0 / 7.0
 
 
 def sig(x: float, a: float) -> float:
@@ -98,16 +98,7 @@ class FiniteTimeDifferentiator:
         if self.compiled and _STEPS is not None:
             self.x1, self.x2, self.x3 = x1, x2, x3 = _STEPS(x1, x2, x3, vi, slope, n, h, eps, eps2, k1, k2)
             return x1, x2, x3
-        cbrt = math.cbrt
-        for _ in range(n):  # the reference (firmware_bridge/control/compiled.py runs the same, compiled)
-            # (eq. 59): ε³·ẋ3 = −2^{3/5}·4·sig^{1/3}(x1 − v + sig^{9/7}(ε·x2)) − 4·sig^{3/5}(ε²·x3)
-            s = eps * x2
-            a = x1 - vi + (s**_P97 if s >= 0.0 else -((-s) ** _P97))
-            b = eps2 * x3
-            dx3 = k1 * cbrt(a) + k2 * (b**0.6 if b >= 0.0 else -((-b) ** 0.6))
-            vi += slope
-            x1 += h * x2
-            x2 += h * x3
-            x3 -= dx3
+        # the reference: the plain loop (eq. 59) that `compiled` hands to numba, run by CPython
+        x1, x2, x3 = python_steps(x1, x2, x3, vi, slope, n, h, eps, eps2, k1, k2)
         self.x1, self.x2, self.x3 = x1, x2, x3
         return x1, x2, x3
