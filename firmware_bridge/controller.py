@@ -34,7 +34,7 @@ from quav_sitl.tools.options import (
     GCS_INSTANCE_BASE_PORT,
     GCS_PORT,
     build_config,
-    parse_home,
+    checked_home_option,
     plant_home,
     plant_port,
     vehicle_id,
@@ -70,11 +70,7 @@ class ControllerConfig:
     def __post_init__(self) -> None:
         if self.state_source not in tuple(StateSource):
             raise InvalidValue("state_source", f"must be 'estimate' or 'truth', got {self.state_source!r}")
-        if self.home is not None:
-            try:
-                parse_home(self.home)
-            except ValueError as exc:
-                raise InvalidValue("home", str(exc)) from None
+        checked_home_option(self.home)
         if self.anchor not in (None, "home", "start"):
             raise InvalidValue("anchor", f"must be 'home' or 'start', got {self.anchor!r}")
         if self.instance < 0:

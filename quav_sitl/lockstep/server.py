@@ -29,7 +29,7 @@ from quav_sitl.lockstep import codec
 from quav_sitl.lockstep.core import SimulatorCore
 from quav_sitl.tools.options import (
     build_config,
-    parse_home,
+    checked_home_option,
     plant_home,
     plant_port,
     speed_argument,
@@ -71,11 +71,7 @@ class PlantConfig:
             raise InvalidValue("repeat", f"must be >= 0, got {self.repeat}")
         if self.instance < 0:
             raise InvalidValue("instance", f"must be >= 0, got {self.instance}")
-        if self.home is not None:
-            try:
-                parse_home(self.home)
-            except ValueError as exc:
-                raise InvalidValue("home", str(exc)) from None
+        checked_home_option(self.home)
 
     @property
     def tcp_port(self) -> int:

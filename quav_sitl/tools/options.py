@@ -17,7 +17,14 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal, TypeVar
 
-from quav_sitl.contracts.config import ConfigError, from_mapping, merge, overrides_to_mapping, read_toml
+from quav_sitl.contracts.config import (
+    ConfigError,
+    InvalidValue,
+    from_mapping,
+    merge,
+    overrides_to_mapping,
+    read_toml,
+)
 from quav_sitl.contracts.frames import ZURICH, GeoPoint, enu_to_geodetic
 
 T = TypeVar("T")
@@ -86,6 +93,15 @@ def check_home(home: GeoPoint) -> GeoPoint:
     if not lo <= alt <= hi:
         raise ValueError(f"altitude {alt:g} m is outside [{lo:g}, {hi:g}] m AMSL")
     return home
+
+
+def checked_home_option(home: str | None) -> None:
+    """A config's ``home`` option (None, or ``LAT,LON,ALT``), or InvalidValue("home", reason)."""
+    if home is not None:
+        try:
+            parse_home(home)
+        except ValueError as exc:
+            raise InvalidValue("home", str(exc)) from None
 
 
 def home_from_environment(environ: Mapping[str, str]) -> str | None:
