@@ -311,6 +311,8 @@ class FlightSoftware:
             self._join_pending = False
             self.join_mass_kg = join.take_over(est, self.controller, self.commander)
             self.counters["joined_in_flight"] += 1
+        if self._join.settling:
+            self._join.follow(est, self.commander)
         state, ref, cmd, allocation, controls = self._control.step(t_us / 1e6, est, self.last_command)
         self.last_command, self.last_controls, self.last_state = cmd, controls, state
         self.last_reference, self.last_allocation = ref, allocation

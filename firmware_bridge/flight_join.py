@@ -5,13 +5,18 @@ decides that). Until its estimator has a fix, and for at least JOIN_HOLD_S, it h
 thrust if the barometer says the vehicle is airborne and records the specific force that produces
 (`JoinInFlight.hold_tick`); on the ground the motors stay off. Then it takes over (`JoinInFlight.take_over`):
 the mass the hold measured seeds the controller's mass estimate, and the commander holds where the
-vehicle is (AUTO.LOITER, armed) if it is airborne, or waits on the ground, disarmed.
+vehicle is (AUTO.LOITER, armed) if it is airborne, or waits on the ground, disarmed. For JOIN_SETTLE_S
+after the take-over the hold point follows the estimate (`JoinInFlight.follow`): the vehicle holds still
+(zero velocity) while its fresh estimate settles, and the point it then keeps is that settled estimate,
+not the first fix's (GPS noise 0.3 m horizontal and 0.6 m vertical per fix, as PX4 waits for EKF2).
 """
 
 from __future__ import annotations
 
 import math
 from typing import Any
+
+from firmware_bridge.commander import Hold
 
 AIRBORNE_HEIGHT_M = 0.3  # above this (or moving faster than AIRBORNE_SPEED_MPS) a joining controller holds
 AIRBORNE_SPEED_MPS = 0.5
@@ -21,6 +26,7 @@ AIRBORNE_SPEED_MPS = 0.5
 # from 3.5 to 0.9 kg was lost within 2 s when it did).
 JOIN_HOLD_S = 0.1
 JOIN_MEASURE_S = 0.04  # the hold's last part, once the rotors have settled, is what is averaged
+JOIN_SETTLE_S = 2.0  # after the take-over, the hold point follows the estimate this long (20 GPS fixes)
 
 
 def airborne_by_baro(imu: Any, home: Any) -> bool:
@@ -34,9 +40,22 @@ class JoinInFlight:
     def __init__(self, dt_s: float) -> None:
         self.dt_s = dt_s
         self.hold: list[tuple[float, float]] = []
+        self.settling = 0  # ticks left in which the take-over's hold point follows the estimate
+        self._hold_ref: Any = None  # the Hold the take-over placed (a ground station's mode ends settling)
 
     def reset(self) -> None:
         self.hold.clear()
+        self.settling = 0
+        self._hold_ref = None
+
+    def follow(self, est: Any, commander: Any) -> None:
+        """One settling tick: the take-over's hold point is where the estimate now puts the vehicle."""
+        self.settling -= 1
+        if commander.reference is not self._hold_ref or not commander.armed:
+            self.settling = 0  # the mode changed (a ground station, a failsafe): nothing to follow
+            return
+        self._hold_ref = Hold(est.pos_enu_m, self._hold_ref.yaw_rad)
+        commander.reference = self._hold_ref
 
     def holding(self, imu: Any, home: Any) -> bool:
         """Whether a joining controller is still in its thrust hold (airborne, shorter than JOIN_HOLD_S)."""
@@ -87,4 +106,7 @@ class JoinInFlight:
             AIRBORNE_SPEED_MPS
         )
         commander.join(est.pos_enu_m, est.euler_rad[2], airborne=airborne)
+        if airborne:
+            self._hold_ref = commander.reference
+            self.settling = round(JOIN_SETTLE_S / self.dt_s)
         return mass_kg

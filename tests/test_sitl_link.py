@@ -165,11 +165,10 @@ def test_controller_killed_mid_flight_then_a_new_one_resumes_and_holds(
     join = len(held_at) - 1
     p0 = np.array([held_at.data[f"pos_enu_m_{k}"][join] for k in range(3)])
     p_end = np.array([rec.data[f"pos_enu_m_{k}"][-1] for k in range(3)])
-    # AUTO.LOITER where it took over; a fresh estimator takes over on its first GPS fixes (0.3 m horizontal,
-    # 0.6 m vertical white noise), so the point it holds is that far from the truth: over 24 runs here,
-    # 0.18-1.07 m, RMS 0.53 m (before the origin-from-first-fix change too: 0.22-0.90 m). 1.5 m is ~5 sigma
-    # per axis; the old 1.0 m bound failed about one run in ten.
-    assert np.linalg.norm(p_end - p0) < (0.3 if state_source == "truth" else 1.5)
+    # AUTO.LOITER where it took over: the hold point follows the fresh estimate for JOIN_SETTLE_S (2 s), so
+    # it is the settled estimate, not the first fix (0.3 m horizontal, 0.6 m vertical noise): over 12 runs
+    # here 0.23-0.39 m (0.18-1.07 m when the first fix's estimate was kept)
+    assert np.linalg.norm(p_end - p0) < (0.3 if state_source == "truth" else 0.75)
     assert rec.data["pos_enu_m_2"][join:].min() > 1.0  # never fell
     assert samples.logged_counts(errs[1], "counters")["joined_in_flight"] == 1
 
