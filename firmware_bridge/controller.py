@@ -29,7 +29,8 @@ from quav_sitl.contracts import schema
 from quav_sitl.contracts.config import InvalidValue
 from quav_sitl.contracts.params import StateSource, load_setup
 from quav_sitl.contracts.recording import CsvRecordingWriter
-from quav_sitl.lockstep import codec
+from quav_sitl.lockstep import codec, tick_profile
+from quav_sitl.lockstep.wait import DEFAULT_SPIN_US
 from quav_sitl.tools.options import (
     GCS_INSTANCE_BASE_PORT,
     GCS_PORT,
@@ -63,11 +64,14 @@ class ControllerConfig:
     signing_key: str | None = None  # a file with the 32-byte MAVLink 2 signing key
     tlog: str | None = None  # write the ground-station traffic to this tlog file
     max_runtime_s: float | None = None  # wall-time bound (tests)
+    spin_us: int = DEFAULT_SPIN_US  # poll the plant's socket this long before a blocking recv
     log_level: str = "INFO"
     zenoh: ZenohOptions = field(default_factory=ZenohOptions)
     scenario_overrides: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        if self.spin_us < 0:
+            raise InvalidValue("spin_us", f"must be >= 0, got {self.spin_us}")
         if self.state_source not in tuple(StateSource):
             raise InvalidValue("state_source", f"must be 'estimate' or 'truth', got {self.state_source!r}")
         checked_home_option(self.home)
@@ -178,6 +182,7 @@ def fly(config: ControllerConfig, *, stop: threading.Event, session: Any = None)
         telemetry=config.publish_telemetry or config.record is not None,
         home=plant_home(config.instance, config.home),
         anchor=config.anchor,
+        profile=tick_profile.from_environment(os.environ),
     )
     sink = _TelemetrySink(config, session)
     station = _ground_station(config, firmware, session, log)
@@ -203,6 +208,7 @@ def fly(config: ControllerConfig, *, stop: threading.Event, session: Any = None)
                     stop=stop,
                     log=log,
                     station=station,
+                    spin_us=config.spin_us,
                 )
             finally:
                 sock.close()
@@ -213,6 +219,8 @@ def fly(config: ControllerConfig, *, stop: threading.Event, session: Any = None)
         if station is not None:
             station.close()
             log.info("ground station: %s; links %s", dict(station.counters), dict(station.links.counters))
+        if firmware.profile.enabled:
+            log.info("tick profile: %s", firmware.profile.summary())
         log.info(
             "controller stopped after %.1f s wall; counters %s; telemetry dropped %d",
             time.monotonic() - started, dict(firmware.counters), sink.dropped,
@@ -298,6 +306,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--tlog", metavar="FILE.tlog", default=sup, help="write the ground-station traffic to a tlog file"
     )
+    parser.add_argument(
+        "--spin-us", type=int, metavar="US", default=sup,
+        help=f"poll the plant's socket this many µs before blocking ({DEFAULT_SPIN_US}; 0 = always block; "
+        "skipped while the plant answers slower, as at --speed 1.0)",
+    )  # fmt: skip
 
 
 def run(args: argparse.Namespace) -> int:

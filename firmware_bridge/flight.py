@@ -60,7 +60,7 @@ from firmware_bridge.settings import FlightSettings
 from firmware_bridge.trajectories import Trajectory
 from quav_sitl.contracts import frames, schema
 from quav_sitl.contracts.params import Setup
-from quav_sitl.lockstep import codec
+from quav_sitl.lockstep import codec, tick_profile
 
 __all__ = ["MODE_LOITER", "MODE_MISSION", "FlightSoftware", "Hold"]
 
@@ -87,11 +87,13 @@ class FlightSoftware:
         anchor: str | None = None,
         trajectory: Trajectory | None = None,
         rng: np.random.Generator | None = None,
+        profile: tick_profile.TickProfile | Any = tick_profile.OFF,
     ) -> None:
         """``home``: the scenario's geodetic home (our plant's, for that instance). ``anchor``: where the
         scenario's references are, ``"home"`` or ``"start"`` (None: the scenario's ``reference.anchor``
         if it has one, else ``"home"``). ``trajectory``: flown instead of the scenario's ``[reference]``
-        (scenario coordinates). ``rng``: the synthesised sensors' noise (None: from the scenario's seed)."""
+        (scenario coordinates). ``rng``: the synthesised sensors' noise (None: from the scenario's seed).
+        ``profile``: where each tick's time goes (`quav_sitl.lockstep.tick_profile`; off by default)."""
         if state_source not in ("estimate", "truth"):
             raise ValueError(f"state_source must be 'estimate' or 'truth', got {state_source!r}")
         sc = setup.scenario
@@ -136,9 +138,11 @@ class FlightSoftware:
             motor=vehicle.motor if sc.mode == "realistic" else None,
             hover_thrust_n=vehicle.mass_kg * vehicle.gravity_mps2,
         )
+        self.profile = profile
         self._control = ControlStep(
-            self.commander, self.controller, self.allocator, n_motors=self.n_motors, dt_s=self.dt_s
-        )  # the control step (`flight_control`)
+            self.commander, self.controller, self.allocator, n_motors=self.n_motors, dt_s=self.dt_s,
+            profile=profile,
+        )  # the control step (`flight_control`)  # fmt: skip
         self._join_pending = False  # joined a run in flight; deciding once the estimator is initialised
         self._join = JoinInFlight(self.dt_s)  # its thrust hold (`flight_join`)
         self.join_mass_kg: float | None = None  # what the hold measured, if anything
@@ -243,6 +247,8 @@ class FlightSoftware:
         elif msg.name == codec.RUN_T0_NAME:
             self.plant_holding = False
             self.t0_us = codec.decode_run_t0(msg)
+            if not self.profile.ticks:
+                self.profile.restart()  # the profile covers the flight, not the wait before it
         else:
             self.counters["ignored_messages"] += 1
 
@@ -286,6 +292,7 @@ class FlightSoftware:
         joining = not self.started  # first tick of a connection to a run in progress
         # what the simulator does not send, from its truth; the sources logged when they change
         imu, synthetic_gps, truth_off = sensors.take(imu, gps_now, self._have_odometry, self.home)
+        self.profile.lap("decode")
         out = b""
         if truth_off:  # the simulator sends every sensor: the estimator needs no truth
             out = codec.encode_message_interval(self.mav, codec.MSG_HIL_STATE_QUATERNION, -1)
@@ -297,6 +304,7 @@ class FlightSoftware:
             self.estimator.update_gps(synthetic_gps)
             self.sensor_us["gps"] = t_us
         est = self.estimator.estimate()
+        self.profile.lap("estimator")
         if joining:
             self.started = True
             self._join_pending = True
@@ -322,8 +330,12 @@ class FlightSoftware:
                 self.mode, self.state_source,
             )  # fmt: skip
             self.telemetry.append(sample)
+            self.profile.lap("telemetry")
         self.tick += 1
-        return out + codec.encode_actuators(self.mav, wire_us, controls, armed=self.armed)
+        self.profile.tick()
+        out += codec.encode_actuators(self.mav, wire_us, controls, armed=self.armed)
+        self.profile.lap("encode")
+        return out
 
     def _truth_order(self, msg: Any) -> bytes:
         """Our plant sends a tick's truth before its HIL_SENSOR. A simulator that sends it after (as

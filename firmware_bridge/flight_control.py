@@ -13,20 +13,23 @@ from typing import Any
 from firmware_bridge.commander import Commander
 from firmware_bridge.control.allocation import Allocator
 from firmware_bridge.control.protocol import ControlCommand, ReferencePoint, VehicleState
+from quav_sitl.lockstep import tick_profile
 
 
 class ControlStep:
     """The commander, the controller and the allocation of one vehicle, stepped once per control tick."""
 
     def __init__(
-        self, commander: Commander, controller: Any, allocator: Allocator, *, n_motors: int, dt_s: float
-    ) -> None:
+        self, commander: Commander, controller: Any, allocator: Allocator, *, n_motors: int, dt_s: float,
+        profile: tick_profile.TickProfile | Any = tick_profile.OFF,
+    ) -> None:  # fmt: skip
         self.commander = commander
         self.controller = controller
         self.allocator = allocator
         self.n_motors = n_motors
         self.dt_s = dt_s
         self.idle = False  # the controller rests while the motors idle
+        self.profile = profile
 
     def step(
         self, t_s: float, est: Any, last: ControlCommand | None
@@ -43,6 +46,8 @@ class ControlStep:
         )  # fmt: skip
         ref = cmdr.reference.sample(t_s)
         cmdr.last_reference = ref
+        prof = self.profile
+        prof.lap("commander")
         if cmdr.idle:  # armed on the ground, nothing to climb to: motors idle, the controller rests
             if not self.idle:
                 self.controller.reset()
@@ -51,7 +56,10 @@ class ControlStep:
         else:
             self.idle = False
             cmd = self.controller.update(state, ref)
+        prof.lap("controller")
         allocation = self.allocator.allocate(cmd.u1_n, cmd.torque_flu_nm)
         controls = allocation.controls if armed else (0.0,) * self.n_motors
+        prof.lap("allocation")
         cmdr.after_tick(controls, self.dt_s)
+        prof.lap("commander")
         return state, ref, cmd, allocation, controls

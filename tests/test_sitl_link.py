@@ -17,6 +17,7 @@ from firmware_bridge.lockstep.loopback import fly_loopback
 from firmware_bridge.trajectories import from_params
 from quav_sitl.contracts.params import load_setup
 from quav_sitl.contracts.recording import read_csv_recording
+from quav_sitl.lockstep import tick_profile
 
 SCENARIO = "sitl-time-varying"
 
@@ -134,6 +135,31 @@ def test_sitl_equals_the_in_process_run_bit_for_bit(order: str, state_source: st
             assert np.array_equal(sitl.data[f"{name}_{k}"], reference.truth[name][:, k]), (
                 f"{name}_{k} differs"
             )
+
+
+def test_a_profiled_flight_with_blocking_waits_is_the_same_flight_and_logs_where_each_tick_goes(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The wait policy and the tick profile change the wall time of a tick, never the flight."""
+    monkeypatch.setenv(tick_profile.ENV_VAR, "1")
+    port = _free_port()
+    truth = tmp_path / "truth.csv"
+    plant = _plant(port, "--duration", "2", "--record", str(truth), "--spin-us", "0")
+    plant.wait_line("plant listening on tcp")
+    ctrl = _controller(port, "--duration", "2", "--spin-us", "0")
+    plant_err, ctrl_err = _finish(plant, ctrl)
+    reference = fly_loopback(load_setup(SCENARIO, overrides={"duration_s": 2.0}), state_source="estimate")
+    sitl = read_csv_recording(truth)
+    assert np.array_equal(sitl.data["pos_enu_m_2"], reference.truth["pos_enu_m"][:, 2])
+    profiles = [
+        next(p for p in map(tick_profile.parse_summary, err.splitlines()) if p is not None)
+        for err in (plant_err, ctrl_err)
+    ]
+    assert [p["ticks"] for p in profiles] == [500, 500]
+    assert {"physics", "sensors", "encode", "send", "parse", "wait"} <= set(profiles[0]["us_per_tick"])
+    assert {"decode", "estimator", "commander", "controller", "allocation", "encode", "send", "wait"} <= set(
+        profiles[1]["us_per_tick"]
+    )
 
 
 @pytest.mark.slow

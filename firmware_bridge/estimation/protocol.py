@@ -12,6 +12,7 @@ The output is ENU/FLU (docs/design.md §2): ``pos_enu_m``, ``vel_enu_mps``, ``q_
 from __future__ import annotations
 
 import math
+import operator
 import struct
 from typing import Any, NamedTuple, Protocol, runtime_checkable
 
@@ -130,12 +131,16 @@ def gps_input_from_sample(sample: Any) -> GpsInput:
 
 def imu_input_from_message(msg: Any) -> ImuInput:
     """An `ImuInput` from anything with HIL_SENSOR's attribute names (a decoded pymavlink message)."""
-    return ImuInput(*(getattr(msg, name) for name in ImuInput._fields))
+    return ImuInput(*_imu_attributes(msg))
 
 
 def gps_input_from_message(msg: Any) -> GpsInput:
     """A `GpsInput` from anything with HIL_GPS's attribute names (a decoded pymavlink message)."""
-    return GpsInput(*(getattr(msg, name) for name in GpsInput._fields))
+    return GpsInput(*_gps_attributes(msg))
+
+
+_imu_attributes = operator.attrgetter(*ImuInput._fields)  # one C call for the 16 fields, every tick
+_gps_attributes = operator.attrgetter(*GpsInput._fields)
 
 
 def _f32(x: float) -> float:

@@ -17,6 +17,7 @@ from typing import Any, Protocol
 
 from quav_sitl.contracts import schema
 from quav_sitl.lockstep import codec
+from quav_sitl.lockstep.wait import DEFAULT_SPIN_US, SpinReceiver
 
 POLL_S = 0.05
 BACKOFF_INITIAL_S = 0.05
@@ -71,44 +72,56 @@ def serve_connection(
     stop: threading.Event,
     log: logging.Logger,
     station: Any = None,
+    spin_us: int = DEFAULT_SPIN_US,
 ) -> None:
     """One connection's lockstep loop: every HIL_SENSOR answered by `FlightSoftware` at once; the
-    heartbeat and the ground-station link served between messages; returns when the plant goes away."""
+    heartbeat and the ground-station link served between messages; returns when the plant goes away.
+    ``spin_us``: how long each wait for the plant polls the socket before it blocks (`lockstep.wait`)."""
     try:
         sock.sendall(firmware.on_connect())
     except OSError:
         return
     next_heartbeat = time.monotonic() + 1.0
     next_gcs = 0.0
+    prof = firmware.profile
+    receiver = SpinReceiver(sock, spin_us=spin_us)
     while not stop.is_set():
         now = time.monotonic()
         if now >= next_heartbeat:
             sock.sendall(codec.encode_heartbeat(firmware.mav))
             next_heartbeat = now + 1.0
+        prof.lap("loop")
         if station is not None and now >= next_gcs:
             station.service(now)
             next_gcs = now + GCS_PERIOD_S
+            prof.lap("ground_station")
         try:
-            data = sock.recv(65536)
+            data = receiver.recv()
         except TimeoutError:
             continue
         except OSError:
             data = b""
+        prof.lap("wait")
         if not data:
             log.info("the plant went away; reconnecting")
             return
         out = b""
-        for msg in parser.feed(data):
+        messages = parser.feed(data)
+        prof.lap("parse")
+        for msg in messages:
             out += firmware.handle(msg)
+            prof.lap("decode")  # what the firmware did outside its laps: the messages' own handling
         if out:
             try:
                 sock.sendall(out)
             except OSError:
                 log.info("the plant went away; reconnecting")
                 return
+            prof.lap("send")
         samples = firmware.take_telemetry()
         if samples:
             sink.emit(samples)
+            prof.lap("telemetry")
         state = firmware.last_state
         if duration_s is not None and state is not None and state.t_s + firmware.dt_s >= duration_s:
             log.info("duration reached (%.3f s of sim time)", state.t_s + firmware.dt_s)

@@ -37,7 +37,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from quav_sitl.contracts.frames import ZURICH, GeoPoint
 from quav_sitl.contracts.params import Setup
-from quav_sitl.lockstep import codec
+from quav_sitl.lockstep import codec, tick_profile
 from quav_sitl.physics import Plant, RotorCommand, rotor_command_from_controls
 from quav_sitl.physics.plant import Truth
 from quav_sitl.physics.sensors import GpsSample, ImuSample, SensorModel
@@ -65,6 +65,7 @@ class SimulatorCore:
         self.every_tick: dict[int, int] = {}
         self.reset_intervals()
         self.counters: Counter[str] = Counter()
+        self.profile: tick_profile.TickProfile | Any = tick_profile.OFF  # where a tick's time goes
         self.runs = 0
         self.run_id = 0
         self.answered = 0  # ticks integrated in this run
@@ -173,6 +174,7 @@ class SimulatorCore:
             every_o = self.every_tick[codec.MSG_ODOMETRY]
             truth = plant.truth() if every_q or every_o else None
             self._tick = _TickSamples(plant.tick, gps, truth, plant.sensors(), self.answered == 0)
+            self.profile.lap("sensors")
         return self._tick
 
     def _encode_tick(self, tick: _TickSamples) -> bytes:
@@ -185,7 +187,9 @@ class SimulatorCore:
             out += codec.encode_gps(self.mav, tick.gps, time_usec=t)
         if tick.truth is not None:
             out += self._truth_bytes(tick.truth, tick.index, t)
-        return out + codec.encode_sensor(self.mav, tick.imu, reset=tick.reset, time_usec=t)
+        out += codec.encode_sensor(self.mav, tick.imu, reset=tick.reset, time_usec=t)
+        self.profile.lap("encode")
+        return out
 
     def _truth_bytes(self, truth: Truth, tick: int, t: int) -> bytes:
         out = b""
@@ -234,6 +238,8 @@ class SimulatorCore:
             self.plant.advance_tick(self._command(controls, armed))
         self.answered += 1
         self._tick = None
+        self.profile.lap("physics")
+        self.profile.tick()
         if self.run_over:
             return b""  # the caller decides: stop, or start_run() and announce() for a repeat
         return self.pending

@@ -25,8 +25,9 @@ from quav_sitl.contracts import schema
 from quav_sitl.contracts.config import InvalidValue
 from quav_sitl.contracts.params import load_setup
 from quav_sitl.contracts.recording import CsvRecordingWriter
-from quav_sitl.lockstep import codec
+from quav_sitl.lockstep import codec, tick_profile
 from quav_sitl.lockstep.core import SimulatorCore
+from quav_sitl.lockstep.wait import DEFAULT_SPIN_US, SpinReceiver
 from quav_sitl.tools.options import (
     build_config,
     checked_home_option,
@@ -57,6 +58,7 @@ class PlantConfig:
     record: str | None = None  # CSV file of the truth
     publish_truth: bool = True
     stall_log_s: float = 1.0  # wall time without an answer before a stall is logged
+    spin_us: int = DEFAULT_SPIN_US  # poll the socket this long before a blocking recv (`lockstep.wait`)
     max_runtime_s: float | None = None  # wall-time bound (tests)
     log_level: str = "INFO"
     zenoh: ZenohOptions = field(default_factory=ZenohOptions)
@@ -71,6 +73,8 @@ class PlantConfig:
             raise InvalidValue("repeat", f"must be >= 0, got {self.repeat}")
         if self.instance < 0:
             raise InvalidValue("instance", f"must be >= 0, got {self.instance}")
+        if self.spin_us < 0:
+            raise InvalidValue("spin_us", f"must be >= 0, got {self.spin_us}")
         checked_home_option(self.home)
 
     @property
@@ -99,9 +103,14 @@ class _TruthSink:
         self.record_path = config.record
         self.writer_run = -1
 
+    @property
+    def wanted(self) -> bool:
+        """Whether anyone takes the truth (zenoh or a recording): if not, none is built."""
+        return self.publisher is not None or self.record_path is not None
+
     def maybe_emit(self) -> None:
         core = self.core
-        if core.plant.tick % self.every:
+        if core.plant.tick % self.every or not self.wanted:
             return
         t = core.truth()
         record = schema.Truth(
@@ -172,6 +181,7 @@ def serve(config: PlantConfig, *, stop: threading.Event, session: Any = None) ->
         log.error("cannot listen on tcp %s:%d: %s", config.host, config.tcp_port, exc.strerror or exc)
         return 1
     sink = _TruthSink(core, config, session)
+    prof = core.profile = tick_profile.from_environment(os.environ)
     log.info(
         "plant listening on tcp %s:%d (vehicle %d, scenario %s, run %d, home %.7f, %.7f, %.2f m)",
         config.host, config.tcp_port, config.vehicle_id, setup.scenario.name, core.run_id,
@@ -185,6 +195,7 @@ def serve(config: PlantConfig, *, stop: threading.Event, session: Any = None) ->
     started = time.monotonic()
     wall0, sim0 = started, 0.0
     client: socket.socket | None = None
+    receiver: SpinReceiver | None = None
     waiting_since = time.monotonic()
     stall_logged = False
     stalls = 0
@@ -204,6 +215,7 @@ def serve(config: PlantConfig, *, stop: threading.Event, session: Any = None) ->
                     continue
                 client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
                 client.settimeout(_POLL_S)
+                receiver = SpinReceiver(client, spin_us=config.spin_us if speed is None else 0)
                 core.counters["connections"] += 1
                 parser = codec.Parser.create(rejected=parser.rejected)  # no half frame from the last link
                 log.info(
@@ -233,8 +245,10 @@ def serve(config: PlantConfig, *, stop: threading.Event, session: Any = None) ->
                         client = None
                         continue
                 client.settimeout(max(1e-4, next_hold - time.monotonic()))
+            prof.lap("loop")
             try:
-                data = client.recv(65536)
+                assert receiver is not None
+                data = receiver.recv()
             except TimeoutError:
                 if core.holding:
                     continue
@@ -253,17 +267,24 @@ def serve(config: PlantConfig, *, stop: threading.Event, session: Any = None) ->
                 client.close()
                 client = None
                 continue
+            prof.lap("wait")
             out = b""
             was_holding = core.holding
-            for msg in parser.feed(data):
+            messages = parser.feed(data)
+            prof.lap("parse")
+            emit_due = False  # the tick just integrated: its truth goes out after the answer is sent
+            for msg in messages:
                 before = core.answered
                 reply = core.handle(msg)
                 if core.answered != before:
-                    sink.maybe_emit()  # the tick just integrated
+                    emit_due = True
                     if not ticks:
                         first_answer = time.monotonic()
                     ticks += 1
                 if core.run_over:
+                    if emit_due:
+                        sink.maybe_emit()  # the run's last tick, before a new run resets the plant
+                        emit_due = False
                     if config.repeat and core.runs >= config.repeat:
                         log.info("run %d flown (%.1f s of sim time)", core.run_id, core.plant.t_s)
                         stop.set()
@@ -278,6 +299,8 @@ def serve(config: PlantConfig, *, stop: threading.Event, session: Any = None) ->
                     out += reply
                     waiting_since, stall_logged = time.monotonic(), False
             if was_holding and not core.holding:
+                if not ticks:
+                    prof.restart()  # the profile covers the flight, not the wait before it
                 client.settimeout(_POLL_S)
                 wall0, sim0 = time.monotonic(), core.plant.t_s
                 log.info("the controller answered after %d held ticks: flying from t=%.3f s",
@@ -294,11 +317,16 @@ def serve(config: PlantConfig, *, stop: threading.Event, session: Any = None) ->
                         time.sleep(delay)
                     elif delay < -0.25:  # fell behind (a stall): re-base rather than sprint
                         wall0, sim0 = time.monotonic(), core.plant.t_s
+                    prof.lap("pace")
                 try:
                     client.sendall(out)
                 except OSError:
                     client.close()
                     client = None
+                prof.lap("send")
+            if emit_due:  # off the critical path: the controller is busy with the tick just sent
+                sink.maybe_emit()
+                prof.lap("truth")
     finally:
         if client is not None:
             client.close()
@@ -309,6 +337,8 @@ def serve(config: PlantConfig, *, stop: threading.Event, session: Any = None) ->
             log.info(
                 "flew %d ticks in %.3f s of wall time (%.0f ticks/s)", ticks, wall, ticks / max(wall, 1e-9)
             )
+        if prof.enabled:
+            log.info("tick profile: %s", prof.summary())
         counts = Counter(core.counters) + Counter(parser.rejected)
         counts["stalls"] = stalls
         log.info(
@@ -350,6 +380,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="'max' (as fast as the controller answers) or a sim/wall ratio (1.0)",
     )
     parser.add_argument("--repeat", type=int, default=sup, help="runs to fly before exiting (1; 0 = forever)")
+    parser.add_argument(
+        "--spin-us", type=int, metavar="US", default=sup,
+        help=f"at --speed max, poll the controller's socket this many µs before blocking ({DEFAULT_SPIN_US}; "
+        "0 = always block): faster lockstep for one CPU's worth of polling",
+    )  # fmt: skip
     parser.add_argument("--seed", type=int, default=sup, help="override the scenario's seed")
     parser.add_argument("--record", metavar="FILE.csv", default=sup, help="record the truth to a CSV file")
     parser.add_argument(
