@@ -13,6 +13,10 @@
 #      docker-compose.yml runs (docs/design.md §6; tests/test_compose.py holds the two equal).
 #   3. The project itself with pip from the build context (no dev extra). setuptools needs the packages'
 #      sources and README.md (the `readme` of pyproject.toml) to build, so they are copied just before.
+#   4. numba's kernels, compiled at build time into NUMBA_CACHE_DIR for a generic x86-64 CPU
+#      (NUMBA_CPU_NAME=generic, set for the containers too). numba keys its cache on the CPU: a cache
+#      built for the builder's CPU would be compiled again, for several seconds, in every container on
+#      another CPU model; a generic one loads on any. Short flights compile every kernel the processes use.
 FROM python:3.11-slim-bookworm
 
 ENV PYTHONUNBUFFERED=1 \
@@ -21,7 +25,8 @@ ENV PYTHONUNBUFFERED=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
     PIP_ROOT_USER_ACTION=ignore \
     MPLBACKEND=Agg \
-    NUMBA_CACHE_DIR=/tmp/numba-cache
+    NUMBA_CACHE_DIR=/var/cache/quav-numba \
+    NUMBA_CPU_NAME=generic
 
 RUN pip install torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu
 
@@ -36,6 +41,12 @@ COPY quav_sitl ./quav_sitl
 COPY firmware_bridge ./firmware_bridge
 COPY predictor_service ./predictor_service
 RUN pip install . && quav --version
+
+RUN mkdir -p "$NUMBA_CACHE_DIR" \
+    && quav simulate --scenario sitl-time-varying --duration 0.2 --out /tmp/warm-realistic.npz \
+    && quav simulate --scenario paper-time-varying --duration 0.2 --out /tmp/warm-paper.npz \
+    && rm /tmp/warm-realistic.npz /tmp/warm-paper.npz \
+    && chmod -R a+rwX "$NUMBA_CACHE_DIR"
 
 # Run as a normal user; its home is the working directory (e.g. for --record files or a mounted volume).
 RUN useradd --create-home --uid 10001 --user-group --shell /usr/sbin/nologin quav

@@ -627,3 +627,24 @@ def test_dockerignore_keeps_what_the_image_needs() -> None:
 )
 def test_dockerignore_excludes(path: str) -> None:
     assert ignored(path, dockerignore())
+
+
+def test_dockerfile_compiles_the_kernels_at_build_time_for_any_cpu() -> None:
+    """numba keys its cache on the CPU: the image's cache is built for a generic CPU, and the containers
+    ask for the same, so that no container compiles on a first start."""
+    instructions = dockerfile_instructions()
+    env = " ".join(args for kind, args in instructions if kind == "ENV")
+    assert re.search(r"(^|\s)NUMBA_CPU_NAME=generic(\s|$)", env)
+    cache = re.search(r"(^|\s)NUMBA_CACHE_DIR=(\S+)", env)
+    assert cache and not cache[2].startswith("/tmp"), "the cache lives where a tmpfs does not hide it"
+    kinds = [kind for kind, _ in instructions]
+    install_at = next(
+        k for k, (kind, args) in enumerate(instructions)
+        if kind == "RUN" and any("." in words for words in _pip_installs(args))
+    )  # fmt: skip
+    warm = [k for k, (kind, args) in enumerate(instructions) if kind == "RUN" and "quav simulate" in args]
+    assert warm and warm[0] > install_at, "the kernels compile after the project is installed"
+    flights = instructions[warm[0]][1]
+    assert "paper-time-varying" in flights and "sitl-time-varying" in flights, "paper and realistic kernels"
+    assert "chmod -R a+rwX" in flights, "the container's user may add to the cache"
+    assert kinds.index("USER") > warm[0]

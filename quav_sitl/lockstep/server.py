@@ -17,6 +17,7 @@ import socket
 import threading
 import time
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -153,6 +154,26 @@ def _log_new_rejections(log: logging.Logger, counts: Counter[str], logged: set[s
             log.warning("rejected input from the controller: %s (further ones are only counted)", kind)
 
 
+def _load_kernels(log: logging.Logger, build: Callable[[], SimulatorCore]) -> SimulatorCore:
+    """``build()``, which loads the plant's numba kernels from their cache or compiles them (a first
+    start: several seconds), with a log line before and after: before the plant says it listens."""
+    from quav_sitl.physics import backend
+
+    _, kernels = backend.resolve()
+    if kernels is None:
+        log.info(
+            "plant's physics: the pure-Python reference (%s=%s)", backend.ENV, os.environ.get(backend.ENV)
+        )
+        return build()
+    log.info("loading the plant's kernels (a first start compiles them: several seconds)")
+    started = time.monotonic()
+    core = build()
+    kernel_stats = (kernels.advance.stats, kernels.sense.stats)
+    how = "compiled" if any(s.cache_misses for s in kernel_stats) else "from numba's cache"
+    log.info("plant's kernels ready in %.2f s (%s)", time.monotonic() - started, how)
+    return core
+
+
 def _listen(host: str, port: int) -> socket.socket:
     server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
     server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -170,7 +191,9 @@ def serve(config: PlantConfig, *, stop: threading.Event, session: Any = None) ->
         overrides["duration_s"] = config.duration_s
     setup = load_setup(config.scenario, overrides=overrides)
     home = plant_home(config.instance, config.home)
-    core = SimulatorCore(setup, vehicle_id=config.vehicle_id, seed=config.seed, home=home)
+    core = _load_kernels(
+        log, lambda: SimulatorCore(setup, vehicle_id=config.vehicle_id, seed=config.seed, home=home)
+    )
     parser = codec.Parser.create()
     if config.record is not None and Path(config.record).exists():  # never overwrite, never a traceback
         log.error("cannot record to %s: the file exists (remove it or name another)", config.record)
