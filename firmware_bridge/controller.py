@@ -237,10 +237,12 @@ def compile_kernels(log: logging.Logger) -> str:
         state = compiled.ensure_compiled()
         log.info("controller's kernels: %s", state)
         return state
-    log.info("compiling the controller's kernels (first start: a few seconds)")
+    log.info("loading the controller's kernels (a first start compiles them: a few seconds)")
     started = time.monotonic()
     state = compiled.ensure_compiled()
-    log.info("controller's kernels ready in %.2f s: %s", time.monotonic() - started, state)
+    stats = getattr(compiled.dispatcher, "stats", None)
+    how = state if stats is None else "compiled" if stats.cache_misses else "from numba's cache"
+    log.info("controller's kernels ready in %.2f s (%s)", time.monotonic() - started, how)
     return state
 
 

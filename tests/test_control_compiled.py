@@ -127,7 +127,8 @@ def test_quav_controller_compiles_before_it_connects_and_says_how_long_it_took()
         proc.wait(timeout=30)
         reader.join(timeout=10)
     text = "\n".join(lines)
-    first = text.index("compiling the controller's kernels (first start: a few seconds)")
+    first = text.index("loading the controller's kernels (a first start compiles them: a few seconds)")
     ready = text.index("controller's kernels ready in ")
     assert first < ready < text.index("waiting for the plant"), text
-    assert next(line for line in lines if "kernels ready in" in line).rstrip().endswith("s: compiled"), text
+    ready_line = next(line for line in lines if "kernels ready in" in line).rstrip()
+    assert ready_line.endswith(("s (compiled)", "s (from numba's cache)")), text

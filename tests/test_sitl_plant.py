@@ -262,6 +262,24 @@ def test_second_plant_on_a_taken_port_fails_cleanly() -> None:
     assert f"cannot listen on tcp 127.0.0.1:{port}: Address already in use" in run.stderr
 
 
+def test_the_plant_says_it_loads_its_kernels_before_it_listens() -> None:
+    """A first start compiles for seconds: the log says so before anything else can look stuck."""
+    with socket.socket() as held:  # the plant stops at once after its kernels: the port is taken
+        held.bind(("127.0.0.1", 0))
+        held.listen(1)
+        port = held.getsockname()[1]
+        run = subprocess.run(
+            [sys.executable, "-m", "quav_sitl", "--port", str(port), "--no-truth"],
+            capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
+    err = run.stderr
+    loading = err.index("loading the plant's kernels (a first start compiles them: several seconds)")
+    ready = err.index("plant's kernels ready in ")
+    assert loading < ready < err.index("cannot listen on tcp"), err
+    ready_line = err[ready:].splitlines()[0]
+    assert ready_line.endswith(("s (compiled)", "s (from numba's cache)")), ready_line
+
+
 def test_a_runaway_vehicle_faster_than_hil_gps_can_say_is_encoded_saturated() -> None:
     """HIL_GPS velocities are int16 cm/s: 400 m/s saturates at 327.67 m/s instead of failing to encode."""
     from quav_sitl.lockstep import codec
