@@ -400,7 +400,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--speed",
         default=sup,
         type=speed_argument,
-        help="'max' (as fast as the controller answers) or a sim/wall ratio (1.0)",
+        help="'max' (as fast as the controller answers) or a sim/wall ratio, e.g. 1.0 for real time (max)",
     )
     parser.add_argument("--repeat", type=int, default=sup, help="runs to fly before exiting (1; 0 = forever)")
     parser.add_argument(
