@@ -9,7 +9,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from firmware_bridge.control.allocation import Allocator
+from firmware_bridge.control import allocation_kernel, compiled
+from firmware_bridge.control.allocation import Allocation, Allocator
+from quav_sitl.contracts import params
 from quav_sitl.contracts.params import load_vehicle
 
 VEHICLES = ["paper-plus", "px4-quadx"]
@@ -100,10 +102,25 @@ _AXIS = st.floats(-3.0, 3.0) | st.floats(-0.01, 0.01) | st.sampled_from([0.0, ma
 
 @settings(max_examples=300, deadline=None)
 @given(
-    st.sampled_from(["paper-plus", "px4-quadx"]),
+    st.sampled_from(params.shipped("vehicles")),
     st.floats(-10.0, 100.0) | st.sampled_from([math.nan, math.inf, 0.0, 1e30]),
     st.tuples(_AXIS, _AXIS, _AXIS),
 )
-def test_the_fast_allocation_is_bit_for_bit_the_reference(vehicle: str, thrust: float, torque: tuple) -> None:
+def test_the_fast_allocations_are_bit_for_bit_the_reference(
+    vehicle: str, thrust: float, torque: tuple
+) -> None:
+    """The unrolled Python loop, the kernel's code run by CPython, and the compiled kernel."""
+    assert compiled.ensure_compiled() == "compiled" and compiled.allocation is not None
     allocator = Allocator(load_vehicle(vehicle))
-    assert repr(allocator.allocate(thrust, torque)) == repr(allocator.allocate_reference(thrust, torque))
+    reference = repr(allocator.allocate_reference(thrust, torque))
+    assert repr(allocator.allocate(thrust, torque)) == reference  # compiled
+    assert repr(allocator.allocate_python(thrust, torque)) == reference
+    out = allocation_kernel.output_array(allocator.n)
+    flags = allocation_kernel.python_allocate(float(thrust), *map(float, torque), allocator._packed, out)
+    n = allocator.n
+    assert repr(
+        Allocation(
+            tuple(out[:n].tolist()), tuple(out[n : 2 * n].tolist()), tuple(out[2 * n :].tolist()), flags[0],
+            float(flags[1]) < 1.0 - 1e-12, float(flags[2]) < 1.0 - 1e-12,
+        )
+    ) == reference  # fmt: skip

@@ -102,7 +102,8 @@ def test_the_second_start_loads_the_kernel_from_numbas_cache(tmp_path: Path) -> 
     for _ in range(2):
         assert _probe(setup, env=env)["signatures"] == 1
     files = sorted(p.name for p in tmp_path.rglob("*") if p.is_file())
-    assert [f.rsplit(".", 2)[-1] for f in files] == ["nbc", "nbi"], files
+    # one entry (an index and one compiled file) per kernel: the allocation and the differentiator
+    assert [f.rsplit(".", 2)[-1] for f in files] == ["nbc", "nbi", "nbc", "nbi"], files
 
 
 @pytest.mark.slow

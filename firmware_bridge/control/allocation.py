@@ -19,6 +19,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from firmware_bridge.control import compiled
+from firmware_bridge.control.allocation_kernel import output_array, pack
 from firmware_bridge.control.protocol import Vec3
 from quav_sitl.contracts.params import Vehicle
 
@@ -80,6 +82,8 @@ class Allocator:
         t_hi = min(self.f_max / m for m in self.m_t if m > 0)
         t_lo = max((self.f_min / m for m in self.m_t if m > 0), default=0.0)
         self.thrust_range_n = (t_lo, t_hi)
+        self._packed = pack(self)  # for the compiled allocation (`allocation_kernel`)
+        self._out = output_array(self.n)
 
     def control_for_thrust(self, thrust_n: float) -> float:
         """Invert the motor steady state: the control in [0, 1] that holds a rotor thrust."""
@@ -90,6 +94,25 @@ class Allocator:
         return min(max(w / self.w_max, 0.0), 1.0)
 
     def allocate(self, thrust_n: float, torque_flu_nm: Vec3) -> Allocation:
+        """`allocate_reference`, compiled (`allocation_kernel`, once `compiled.ensure_compiled` has run),
+        else `allocate_python`: bit for bit the same (tests/test_control_allocation.py)."""
+        kernel = compiled.allocation
+        if kernel is None:
+            return self.allocate_python(thrust_n, torque_flu_nm)
+        tx, ty, tz = torque_flu_nm
+        out, n = self._out, self.n
+        thrust_sat, k_rp, k_y = kernel(float(thrust_n), float(tx), float(ty), float(tz), self._packed, out)
+        v = out.tolist()
+        return Allocation(
+            controls=tuple(v[:n]),
+            thrusts_n=tuple(v[n : 2 * n]),
+            wrench=(v[2 * n], v[2 * n + 1], v[2 * n + 2], v[2 * n + 3]),
+            thrust_saturated=thrust_sat,
+            roll_pitch_saturated=k_rp < 1.0 - 1e-12,
+            yaw_saturated=k_y < 1.0 - 1e-12,
+        )
+
+    def allocate_python(self, thrust_n: float, torque_flu_nm: Vec3) -> Allocation:
         """`allocate_reference` with its generators and helper calls unrolled into index loops: the same
         operations in the same order (bit for bit, tests/test_control_allocation.py), twice as fast."""
         lo, hi = self.f_min, self.f_max

@@ -11,6 +11,9 @@ as it starts, before it connects to the plant, and `make_controller` calls it wh
 that imported the differentiator, so that no control tick ever compiles. A call to `differentiator_steps`
 before `ensure_compiled` compiles first (a bare `FiniteTimeDifferentiator`, as in the tests).
 
+`ensure_compiled` also compiles `allocation_kernel.python_allocate` (``allocation``), which `Allocator`
+uses once it exists.
+
 `differentiator_steps` is None, and the reference runs, when ``QUAV_PHYSICS`` is ``reference`` (the
 variable that also selects the plant's path, `quav_sitl.physics.backend`) or numba is not installed,
 both read at import; if numba is installed but cannot compile here, `ensure_compiled` says so in a
@@ -107,6 +110,7 @@ def _wanted() -> str | None:
 _reason = _wanted()
 differentiator_steps: _Steps | None = _Steps() if _reason is None else None
 dispatcher: Any = None  # the numba dispatcher, once `ensure_compiled` has built it
+allocation: Any = None  # `allocation_kernel.python_allocate` compiled, once `ensure_compiled` has built it
 _lock = threading.Lock()
 _state: str | None = None if _reason is None else f"reference ({_reason})"
 
@@ -120,7 +124,7 @@ def ensure_compiled() -> str:
     """Compile the kernels (or load them from numba's cache) unless done: ``"compiled"`` or
     ``"reference (why)"``. Idempotent and thread-safe; the first call of a process takes up to a few
     seconds (a compile), later ones nothing."""
-    global _state, dispatcher
+    global _state, dispatcher, allocation
     if _state is not None:
         return _state
     with _lock:
@@ -138,4 +142,16 @@ def ensure_compiled() -> str:
         else:
             differentiator_steps._fn = dispatcher
             _state = "compiled"
+            allocation = _compile_allocation()
         return _state
+
+
+def _compile_allocation() -> Any:
+    """The compiled allocation (`allocation_kernel`), or None (then `Allocator` runs its Python loop)."""
+    from firmware_bridge.control import allocation_kernel
+
+    try:
+        return allocation_kernel.compile_kernel()
+    except Exception as exc:  # a numba that cannot compile it: the Python loop, bit for bit the same
+        log.warning("compiled allocation unavailable (%s: %s); using Python", type(exc).__name__, exc)
+        return None
