@@ -249,22 +249,8 @@ def test_plant_exits_zero_on_sigint_while_waiting(plant_process) -> None:
     client.close()
 
 
-def test_second_plant_on_a_taken_port_fails_cleanly() -> None:
+def _plant_on_a_taken_port() -> tuple[subprocess.CompletedProcess[str], int]:
     with socket.socket() as held:
-        held.bind(("127.0.0.1", 0))
-        held.listen(1)
-        port = held.getsockname()[1]
-        run = subprocess.run(
-            [sys.executable, "-m", "quav_sitl", "--port", str(port), "--no-truth"],
-            capture_output=True, text=True, timeout=30,
-        )  # fmt: skip
-    assert run.returncode == 1
-    assert f"cannot listen on tcp 127.0.0.1:{port}: Address already in use" in run.stderr
-
-
-def test_the_plant_says_it_loads_its_kernels_before_it_listens() -> None:
-    """A first start compiles for seconds: the log says so before anything else can look stuck."""
-    with socket.socket() as held:  # the plant stops at once after its kernels: the port is taken
         held.bind(("127.0.0.1", 0))
         held.listen(1)
         port = held.getsockname()[1]
@@ -272,7 +258,18 @@ def test_the_plant_says_it_loads_its_kernels_before_it_listens() -> None:
             [sys.executable, "-m", "quav_sitl", "--port", str(port), "--no-truth"],
             capture_output=True, text=True, timeout=60,
         )  # fmt: skip
-    err = run.stderr
+    return run, port
+
+
+def test_second_plant_on_a_taken_port_fails_cleanly() -> None:
+    run, port = _plant_on_a_taken_port()
+    assert run.returncode == 1
+    assert f"cannot listen on tcp 127.0.0.1:{port}: Address already in use" in run.stderr
+
+
+def test_the_plant_says_it_loads_its_kernels_before_it_listens() -> None:
+    """A first start compiles for seconds: the log says so before anything else can look stuck."""
+    err = _plant_on_a_taken_port()[0].stderr  # it stops at once after its kernels: the port is taken
     loading = err.index("loading the plant's kernels (a first start compiles them: several seconds)")
     ready = err.index("plant's kernels ready in ")
     assert loading < ready < err.index("cannot listen on tcp"), err
