@@ -715,3 +715,123 @@ def test_up_runs_the_access_control_example_each_child_in_its_role(
             proc.wait()
     for name, pid in pids.items():
         assert _gone(pid), f"{name} (pid {pid}) is still alive"
+
+
+# Scale-out (docs/scale-out.md): the combinations that clash are refused in one line, before any child.
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--zenoh-connect", "tcp/10.0.0.1:7447"],
+         "key 'zenoh.connect': the children connect to the stack's own router; to join another router give "
+         "--no-router too, to mesh this stack's router with another give --router-connect"),
+        (["--no-router", "--router-connect", "tcp/10.0.0.2:7447"],
+         "key 'router_connect': needs a router of its own: with --no-router the children connect to "
+         "--zenoh-connect"),
+        (["--router-connect", "tcp/127.0.0.1:7447"],
+         "key 'router_connect': 'tcp/127.0.0.1:7447' is where this stack's own router listens"),
+        (["--router-connect", "10.0.0.2:7447"],
+         "key 'router_connect': zenoh endpoint '10.0.0.2:7447' must look like tcp/127.0.0.1:7447"),
+        (["--instance", "250", "--vehicles", "6"],
+         "key 'vehicles': instances 250..255 are vehicle ids 251..256, past 255 (the last MAVLink sysid)"),
+        (["--set", "predictor_vehicles='mine'"],
+         "key 'predictor_vehicles': must be 'own' or 'all', got 'mine'"),
+    ],
+)  # fmt: skip
+def test_a_clashing_scale_out_option_is_one_line_before_any_child_starts(
+    argv: list[str], message: str, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    started: list[up.UpConfig] = []
+    monkeypatch.setattr(up, "main", lambda config, **_: started.append(config) or 0)
+    assert cli.main(["up", *argv]) == 2
+    assert capsys.readouterr().err == f"quav up: error: command line: {message}\n"
+    assert started == []
+
+
+def test_quav_router_meshes_with_another_but_never_with_itself(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from quav_sitl.tools import router
+
+    args = cli.subcommand_parser("router").parse_args(
+        ["--zenoh-listen", "tcp/127.0.0.1:17030", "--zenoh-connect", "tcp/10.0.0.2:7447"]
+    )
+    seen: list[router.RouterConfig] = []
+    monkeypatch.setattr(router, "main", lambda config, **_: seen.append(config) or 0)
+    assert router.run(args) == 0
+    assert seen[0].zenoh_options() == ZenohOptions(
+        mode="router", connect=("tcp/10.0.0.2:7447",), listen=("tcp/127.0.0.1:17030",)
+    )
+    # without --zenoh-connect a router connects to nobody (a client's default router is not its own)
+    alone = cli.subcommand_parser("router").parse_args(["--zenoh-listen", "tcp/127.0.0.1:17030"])
+    assert build_config(router._RouterOptions, alone).connect == ()
+    assert cli.main(["router", "--zenoh-connect", "tcp/127.0.0.1:7447"]) == 2
+    assert capsys.readouterr().err == (
+        "quav router: error: router connect endpoint 'tcp/127.0.0.1:7447' is one of its own listen endpoints "
+        "(connect names the other routers to mesh with)\n"
+    )
+
+
+def test_taken_vehicles_are_named_by_their_plant_and_controller_tokens() -> None:
+    config = _parse(["--vehicles", "3", "--instance", "10", "--no-router", "--zenoh-connect",
+                     "tcp/127.0.0.1:17031"])  # fmt: skip
+    # another stack's predictor (it may serve every vehicle) and other vehicles do not count
+    assert (
+        up.taken_message(
+            {"quav/11/alive/predictor", "quav/14/alive/plant", "quav/1/alive/controller"}, config
+        )
+        is None
+    )
+    assert up.taken_message({"quav/12/alive/plant", "quav/12/alive/controller"}, config) == (
+        "vehicle 12 already flies on the zenoh network at tcp/127.0.0.1:17031 (quav/12/alive/controller, "
+        "quav/12/alive/plant): another stack has these instances; give this one others (--instance)"
+    )
+
+
+def test_a_stack_on_instances_another_stack_flies_stops_before_its_first_plant(tmp_path: Path) -> None:
+    """Another stack's vehicles 11 and 12 (their liveliness tokens, held here) on the router: `quav up
+    --instance 10` refuses to start rather than fly a second vehicle 11 (on another host no plant port
+    would clash: only the network shows it)."""
+    from quav_sitl.tools import zenoh_io
+
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    router = subprocess.Popen(
+        [sys.executable, "-m", "quav_sitl.tools.cli", "router", "--zenoh-listen", endpoint, "--max-runtime", "60"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    try:
+        with zenoh_io.open_session(ZenohOptions(connect=(endpoint,))) as session:
+            assert session.wait_open(timeout_s=20.0), "the router never accepted"
+            zenoh_io.declare_liveliness_token(session, "quav/11/alive/controller")
+            zenoh_io.declare_liveliness_token(session, "quav/12/alive/plant")
+            samples.wait_until(lambda: len(zenoh_io.alive_keys(session, timeout_s=0.5)) == 2, "tokens", 10.0)
+            result = subprocess.run(
+                [sys.executable, "-m", "quav_sitl.tools.cli", "up", "--vehicles", "3", "--instance", "10",
+                 "--no-router", "--zenoh-connect", endpoint, "--no-predictor", "--no-gcs", "--duration", "5"],
+                capture_output=True, text=True, timeout=40.0,
+            )  # fmt: skip
+    finally:
+        router.terminate()
+        router.wait(timeout=10.0)
+    assert result.returncode == 1, result.stderr
+    assert (
+        f"quav up: vehicles 11, 12 already fly on the zenoh network at {endpoint} (quav/11/alive/controller, "
+        "quav/12/alive/plant): another stack has these instances; give this one others (--instance)"
+    ) in result.stderr
+    assert "started plant" not in result.stderr and result.stdout == ""
+
+
+def test_a_stack_whose_router_is_absent_says_so_before_its_first_plant() -> None:
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"  # nobody listens there
+    result = subprocess.run(
+        [sys.executable, "-m", "quav_sitl.tools.cli", "up", "--no-router", "--zenoh-connect", endpoint,
+         "--instance", "30", "--no-predictor", "--no-gcs", "--ready-timeout", "2", "--duration", "5"],
+        capture_output=True, text=True, timeout=30.0,
+    )  # fmt: skip
+    assert result.returncode == 1, result.stderr
+    assert (
+        f"quav up: quav up's own zenoh session did not join {endpoint} within 2 s (is a router listening "
+        "there? a router with access control needs quav up's credentials too: --zenoh-config)"
+    ) in result.stderr
+    assert "started plant" not in result.stderr

@@ -75,6 +75,8 @@ def test_the_default_stack() -> None:
     assert predictor.argv == (
         *CLI,
         "predictor",
+        "--vehicles",  # its own stack's vehicles (--predictor-vehicles own)
+        "1",
         "--zenoh-connect",
         "tcp/127.0.0.1:7447",
         "--log-level",
@@ -117,3 +119,60 @@ def test_the_plan_is_pure_and_the_start_order_covers_every_kind() -> None:
     assert [(c.name, c.kind, tuple(c.argv), c.ready_line, c.ready_port, c.ready_token) for c in children] == [
         (s.name, s.kind, s.argv, s.readiness.line, s.readiness.port, s.readiness.token) for s in first
     ]
+
+
+# Scale-out (docs/scale-out.md): two stacks on one zenoh network, each flying its own vehicles.
+
+
+def test_two_stacks_side_by_side_share_nothing_but_the_network() -> None:
+    router = "tcp/127.0.0.1:17020"
+    first = _plan(["--vehicles", "2", "--zenoh-listen", router])
+    second = _plan(["--vehicles", "2", "--instance", "10", "--no-router", "--zenoh-connect", router])
+    assert list(first) == ["router", "plant-1", "plant-2", "controller-1", "controller-2", "predictor"]
+    assert list(second) == ["plant-11", "plant-12", "controller-11", "controller-12", "predictor"]
+    # plants on TCP 4560+i and controllers with sysid i+1: instances 0, 1 and 10, 11
+    for specs, instances in ((first, ["0", "1"]), (second, ["10", "11"])):
+        for kind in ("plant", "controller"):
+            assert [_values(s.argv, "--instance")[0] for s in specs.values() if s.kind == kind] == instances
+    # the shared 14550 hears every vehicle of both stacks; instance 10's own port 14540+10 is 14550
+    # too, which it is not sent twice
+    assert _values(second["controller-11"].argv, "--gcs") == ["udpout:127.0.0.1:14550"]
+    assert _values(second["controller-12"].argv, "--gcs") == [
+        "udpout:127.0.0.1:14550",
+        "udpout:127.0.0.1:14551",
+    ]
+    # each predictor serves its own stack's vehicles: no vehicle is forecast twice
+    assert _values(first["predictor"].argv, "--vehicles") == ["1,2"]
+    assert _values(second["predictor"].argv, "--vehicles") == ["11,12"]
+    assert "--zenoh-connect" not in first["router"].argv  # a router of its own, meshed with nobody
+
+
+def test_a_router_meshed_with_another_and_a_predictor_for_every_vehicle() -> None:
+    specs = _plan(["--zenoh-listen", "tcp/127.0.0.1:17021", "--router-connect", "tcp/10.0.0.2:7447",
+                   "--router-connect", "tcp/10.0.0.3:7447", "--predictor-vehicles", "all"])  # fmt: skip
+    assert specs["router"].argv == (*CLI, "router", "--zenoh-listen", "tcp/127.0.0.1:17021",
+                                    "--zenoh-connect", "tcp/10.0.0.2:7447", "--zenoh-connect",
+                                    "tcp/10.0.0.3:7447", "--log-level", "INFO")  # fmt: skip
+    # the children still connect to their own router only
+    for name in ("plant-1", "controller-1", "predictor"):
+        assert _values(specs[name].argv, "--zenoh-connect") == ["tcp/127.0.0.1:17021"]
+    assert "--vehicles" not in specs["predictor"].argv  # quav/*/telemetry: every vehicle on the network
+
+
+def test_the_status_table_names_the_mesh_and_what_the_predictor_forecasts() -> None:
+    def table(argv: list[str]) -> list[str]:
+        config = build_config(up.UpConfig, cli.subcommand_parser("up").parse_args(argv))
+        return [line for line in up.status_table(config, []).splitlines() if ":" in line]
+
+    meshed = table(["--vehicles", "2", "--instance", "4", "--zenoh-listen", "tcp/127.0.0.1:17022",
+                    "--router-connect", "tcp/10.0.0.2:7447"])  # fmt: skip
+    assert (
+        "  zenoh:          tcp/127.0.0.1:17022 (this stack's router, meshed with tcp/10.0.0.2:7447)" in meshed
+    )
+    assert "  forecasts:      vehicles 5, 6 (quav/{v}/forecast, quav/{v}/alerts)" in meshed
+    every = table(["--predictor-vehicles", "all"])
+    assert "  zenoh:          tcp/127.0.0.1:7447" in every
+    assert (
+        "  forecasts:      every vehicle on the zenoh network (quav/{v}/forecast, quav/{v}/alerts)" in every
+    )
+    assert not any(line.lstrip().startswith("forecasts:") for line in table(["--no-predictor"]))

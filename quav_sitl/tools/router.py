@@ -1,8 +1,13 @@
 """`quav router`: a local zenoh router that the stack's client sessions meet at (docs/design.md §6, §9).
 
-Run it as `python -m quav_sitl.tools.router [--listen EP ...] [--max-runtime S]`, or call
-`main(RouterConfig())`.
+Run it as `python -m quav_sitl.tools.router [--listen EP ...] [--connect EP ...] [--max-runtime S]`, or
+call `main(RouterConfig())`.
 It exits 0 on SIGINT/SIGTERM, on `stop`, or after `max_runtime_s`; 1 if it cannot listen.
+
+Routers mesh: ``connect`` (``quav router --zenoh-connect EP``) names other routers this one links to
+(in the background, retried while they are away), so that clients of either router meet clients of the
+other: the stack spread over several hosts (docs/scale-out.md). A zenoh config file's own
+``connect/endpoints`` do the same.
 """
 
 from __future__ import annotations
@@ -38,6 +43,7 @@ class RouterConfig:
     """Where the router listens and how long it may run; validated on construction."""
 
     listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
+    connect: tuple[str, ...] = ()  # other routers to mesh with
     config_file: str | None = None
     max_runtime_s: float | None = None
     log_level: str = "INFO"
@@ -45,8 +51,19 @@ class RouterConfig:
     def __post_init__(self) -> None:
         if isinstance(self.listen, str):
             raise ValueError(f"router listen must be a sequence of endpoints, got the string {self.listen!r}")
+        if isinstance(self.connect, str):
+            raise ValueError(
+                f"router connect must be a sequence of endpoints, got the string {self.connect!r}"
+            )
         object.__setattr__(self, "listen", tuple(self.listen))
+        object.__setattr__(self, "connect", tuple(self.connect))
         self.zenoh_options()  # validates the endpoints with ZenohOptions' messages
+        for endpoint in self.connect:
+            if endpoint in self.listen:
+                raise ValueError(
+                    f"router connect endpoint {endpoint!r} is one of its own listen endpoints (connect "
+                    "names the other routers to mesh with)"
+                )
         if not self.listen and self.config_file is None:
             raise ValueError("router needs at least one listen endpoint")
         if self.max_runtime_s is not None and not self.max_runtime_s > 0.0:
@@ -56,7 +73,9 @@ class RouterConfig:
 
     def zenoh_options(self) -> ZenohOptions:
         """The zenoh options of the router's session."""
-        return ZenohOptions(mode="router", connect=(), listen=self.listen, config_file=self.config_file)
+        return ZenohOptions(
+            mode="router", connect=self.connect, listen=self.listen, config_file=self.config_file
+        )
 
 
 def main(config: RouterConfig, *, stop: threading.Event | None = None) -> int:
@@ -75,6 +94,10 @@ def main(config: RouterConfig, *, stop: threading.Event | None = None) -> int:
         with session:
             for endpoint in config.listen:
                 _log.info("zenoh router listening on %s", endpoint)
+            for endpoint in config.connect:
+                _log.info(
+                    "zenoh router meshing with the router at %s (connecting in the background)", endpoint
+                )
             while not stop.is_set():
                 if deadline is not None:
                     remaining = deadline - time.monotonic()
@@ -108,17 +131,29 @@ def _reason(exc: BaseException) -> str:
 
 @dataclass(frozen=True)
 class _RouterOptions:
-    """The shape of `quav router`'s ``--config`` file and flags; only zenoh's listen and config apply."""
+    """The shape of `quav router`'s ``--config`` file and flags; only zenoh's listen and config apply, and
+    ``connect`` (``--zenoh-connect``: the routers to mesh with; not zenoh's own ``connect``, whose
+    default is a client's router)."""
 
     zenoh: ZenohOptions = field(
         default_factory=lambda: ZenohOptions(mode="router", connect=(), listen=RouterConfig.listen)
     )
+    connect: tuple[str, ...] = ()
     max_runtime_s: float | None = None
     log_level: str = "INFO"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """`quav router`'s own options (the common ones are added by the dispatcher)."""
+    parser.add_argument(
+        "--zenoh-connect",
+        dest="connect",
+        metavar="ENDPOINT",
+        action="append",
+        default=argparse.SUPPRESS,
+        help="another zenoh router to mesh with, e.g. tcp/10.0.0.2:7447 (repeatable; retried in the "
+        "background while it is away)",
+    )
     parser.add_argument(
         "--max-runtime",
         dest="max_runtime_s",
@@ -161,6 +196,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         config = RouterConfig(
             listen=listen,
+            connect=options.connect,
             config_file=options.zenoh.config_file,
             max_runtime_s=options.max_runtime_s,
             log_level=options.log_level,
@@ -180,6 +216,9 @@ def _parse_args(argv: Sequence[str] | None) -> RouterConfig:
         metavar="EP",
         help="endpoint to listen on, repeatable (tcp/127.0.0.1:7447)",
     )
+    parser.add_argument(
+        "--connect", action="append", metavar="EP", help="another router to mesh with, repeatable"
+    )
     parser.add_argument("--config-file", metavar="FILE", help="zenoh JSON5 config file, loaded first")
     parser.add_argument("--max-runtime", type=float, metavar="S", help="stop after S seconds")
     parser.add_argument("--log-level", default="INFO", choices=_LOG_LEVELS)
@@ -188,6 +227,7 @@ def _parse_args(argv: Sequence[str] | None) -> RouterConfig:
     try:
         return RouterConfig(
             listen=listen,
+            connect=tuple(args.connect or ()),
             config_file=args.config_file,
             max_runtime_s=args.max_runtime,
             log_level=args.log_level,

@@ -31,6 +31,14 @@ stack's endpoints unless its file names its own ``connect/endpoints``; the route
 ``--zenoh-listen``, else on its file's own ``listen/endpoints``, else on tcp/127.0.0.1:7447 (as `quav
 router` does). `quav up`'s own session (which watches the controllers' liveliness tokens) joins with
 ``--zenoh-config`` (``[zenoh] config_file``). Every file is loaded before any child starts.
+
+Scale-out (docs/scale-out.md): several `quav up` share one zenoh network, each flying its own vehicles
+(``--instance``: instances, sysids, plant and ground-station ports follow it). One joins another's
+router (``--no-router --zenoh-connect``), or runs its own router meshed with the others'
+(``--router-connect``). Each predictor serves its own stack's vehicles (``--predictor-vehicles own``,
+the default: the predictor's ``--vehicles``), so two stacks never forecast a vehicle twice; ``all``
+serves every vehicle on the network. Before its first plant starts, `quav up` refuses to fly a vehicle
+whose plant or controller is already alive on the network (another stack on the same instances).
 """
 
 from __future__ import annotations
@@ -41,6 +49,7 @@ import os
 import re
 import sys
 import threading
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import IO
@@ -54,6 +63,7 @@ from quav_sitl.tools.options import (
     GCS_PORT,
     build_config,
     speed_argument,
+    vehicle_id,
 )
 from quav_sitl.tools.router import listen_endpoints_named
 from quav_sitl.tools.up_plan import CHILD_KINDS
@@ -80,6 +90,10 @@ _PEST_ERROR_RE = re.compile(
 )
 _SERDE_ERROR_RE = re.compile(r'\b(?:msg|message): "(?P<message>(?:[^"\\]|\\.)*)"')
 _SERDE_LOCATION_RE = re.compile(r"Location \{ line: (?P<line>\d+), column: (?P<column>\d+) \}")
+
+PREDICTOR_VEHICLES = ("own", "all")
+MAX_VEHICLE_ID = 255  # the last MAVLink sysid
+_TAKEN_KINDS = ("plant", "controller")  # whose liveliness token means a vehicle already flies
 
 _log = logging.getLogger("quav.up")
 
@@ -158,7 +172,9 @@ class UpConfig:
     speed: float | str = "max"
     state_source: str = "estimate"
     router: bool = True
+    router_connect: tuple[str, ...] = ()  # other routers our router meshes with (another host's stack)
     predictor: bool = True
+    predictor_vehicles: str = "own"  # "own": this stack's vehicles; "all": every vehicle on the network
     ready_timeout_s: float = 60.0  # wall seconds for the whole stack to become ready
     duration_s: float | None = None  # sim seconds, passed to plants and controllers
     gcs: tuple[str, ...] = ()  # ground-station URLs every vehicle shares; () = udpout:127.0.0.1:14550
@@ -174,6 +190,17 @@ class UpConfig:
             raise InvalidValue("vehicles", f"must be >= 1, got {self.vehicles}")
         if self.instance < 0:
             raise InvalidValue("instance", f"must be >= 0, got {self.instance}")
+        if self.instance + self.vehicles > MAX_VEHICLE_ID:
+            raise InvalidValue(
+                "vehicles",
+                f"instances {self.instance}..{self.instance + self.vehicles - 1} are vehicle ids "
+                f"{self.instance + 1}..{self.instance + self.vehicles}, past {MAX_VEHICLE_ID} (the last "
+                "MAVLink sysid)",
+            )
+        if self.predictor_vehicles not in PREDICTOR_VEHICLES:
+            raise InvalidValue(
+                "predictor_vehicles", f"must be 'own' or 'all', got {self.predictor_vehicles!r}"
+            )
         if isinstance(self.speed, str) and self.speed != "max":
             raise InvalidValue("speed", f"must be 'max' or a number > 0, got {self.speed!r}")
         if not isinstance(self.speed, str) and not self.speed > 0:
@@ -203,17 +230,46 @@ class UpConfig:
             for endpoint in self.router_endpoints:
                 if not _ENDPOINT_RE.match(endpoint):
                     raise InvalidValue(source, f"the router needs tcp/HOST:PORT, got {endpoint!r}")
+        self._check_scale_out()
+
+    def _check_scale_out(self) -> None:
+        """The combinations of router options that cannot mean what they say (docs/scale-out.md)."""
+        if self.router and self.zenoh.connect != ZenohOptions().connect:
+            raise InvalidValue(
+                "zenoh.connect",
+                "the children connect to the stack's own router; to join another router give --no-router "
+                "too, to mesh this stack's router with another give --router-connect",
+            )
+        if not self.router and self.router_connect:
+            raise InvalidValue(
+                "router_connect",
+                "needs a router of its own: with --no-router the children connect to --zenoh-connect",
+            )
+        try:
+            ZenohOptions(mode="router", connect=self.router_connect)
+        except ValueError as exc:
+            raise InvalidValue("router_connect", str(exc)) from None
+        for endpoint in self.router_connect:
+            if endpoint in self.router_endpoints:
+                raise InvalidValue("router_connect", f"{endpoint!r} is where this stack's own router listens")
 
     @property
     def instances(self) -> tuple[int, ...]:
         return tuple(range(self.instance, self.instance + self.vehicles))
 
+    @property
+    def predictor_serves(self) -> tuple[int, ...]:
+        """The vehicle ids the predictor serves: this stack's (``own``), or () for every vehicle."""
+        return tuple(vehicle_id(i) for i in self.instances) if self.predictor_vehicles == "own" else ()
+
     def gcs_urls(self, instance: int) -> tuple[str, ...]:
-        """Vehicle ``instance``'s ground-station URLs: the shared ones, then its own 14540 + i."""
+        """Vehicle ``instance``'s ground-station URLs: the shared ones, then its own 14540 + i (unless it
+        is one of them: instance 10's is 14550, where it would send every message twice)."""
         if self.no_gcs:
             return ()
         shared = self.gcs or (f"udpout:127.0.0.1:{GCS_PORT}",)
-        return (*shared, f"udpout:127.0.0.1:{GCS_INSTANCE_BASE_PORT + instance}")
+        own = f"udpout:127.0.0.1:{GCS_INSTANCE_BASE_PORT + instance}"
+        return shared if own in shared else (*shared, own)
 
     @property
     def router_endpoints(self) -> tuple[str, ...]:
@@ -265,10 +321,53 @@ def _supervise(
     config: UpConfig, children: list[Child], *, stop: threading.Event, out: IO[str], log_out: IO[str]
 ) -> int:
     tokens = Tokens(config.connect_endpoints, config.zenoh.config_file)
+    deadline = time.monotonic() + config.ready_timeout_s
+
+    def preflight() -> str | None:
+        return vehicles_taken(tokens, config, timeout_s=deadline - time.monotonic(), stop=stop)
+
     try:
-        return _supervise_with(config, children, stop=stop, out=out, log_out=log_out, tokens=tokens)
+        return _supervise_with(
+            config, children, stop=stop, out=out, log_out=log_out, tokens=tokens, preflight=preflight
+        )
     finally:
         tokens.close()
+
+
+def vehicles_taken(
+    tokens: Tokens, config: UpConfig, *, timeout_s: float, stop: threading.Event
+) -> str | None:
+    """Why the stack must not start: `quav up`'s own session did not join the network within
+    ``timeout_s``, or some of its vehicles' plants or controllers are already alive there (another stack
+    flies the same instances); None if neither (or on ``stop``)."""
+    if not tokens.wait_open(timeout_s=timeout_s, stop=stop):
+        if stop.is_set():
+            return None
+        return (
+            f"quav up's own zenoh session did not join {', '.join(config.connect_endpoints)} within "
+            f"{config.ready_timeout_s:g} s (is a router listening there? a router with access control "
+            "needs quav up's credentials too: --zenoh-config)"
+        )
+    return taken_message(tokens(), config)
+
+
+def taken_message(alive: set[str], config: UpConfig) -> str | None:
+    """The error for the liveliness keys ``alive`` that show this stack's vehicles already flying."""
+    ours = {vehicle_id(i) for i in config.instances}
+    taken: dict[int, list[str]] = {}
+    for key in sorted(alive):
+        parts = key.split("/")
+        if len(parts) == 4 and parts[3] in _TAKEN_KINDS and parts[1].isdigit() and int(parts[1]) in ours:
+            taken.setdefault(int(parts[1]), []).append(key)
+    if not taken:
+        return None
+    many = len(taken) > 1
+    keys = ", ".join(k for v in sorted(taken) for k in taken[v])
+    return (
+        f"vehicle{'s' if many else ''} {', '.join(map(str, sorted(taken)))} already "
+        f"fl{'y' if many else 'ies'} on the zenoh network at {', '.join(config.connect_endpoints)} ({keys}): "
+        "another stack has these instances; give this one others (--instance)"
+    )
 
 
 def _supervise_with(
@@ -279,12 +378,14 @@ def _supervise_with(
     out: IO[str],
     log_out: IO[str],
     tokens: Callable[[], set[str]],
+    preflight: Callable[[], str | None] | None = None,
 ) -> int:
     """`quav_sitl.tools.up_supervisor.supervise` with this config and this module's restart policy."""
     policy = RestartPolicy(config.restart, MAX_RESTARTS, RESTART_WINDOW_S, RESTART_BACKOFF_S)
     return supervise(
         children, policy=policy, ready_timeout_s=config.ready_timeout_s,
         status=lambda: status_table(config, children), stop=stop, out=out, log_out=log_out, tokens=tokens,
+        preflight=preflight,
     )  # fmt: skip
 
 
@@ -304,8 +405,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="do not start a router; the children connect to --zenoh-connect",
     )  # fmt: skip
     parser.add_argument(
+        "--router-connect", dest="router_connect", metavar="ENDPOINT", action="append", default=sup,
+        help="mesh the stack's router with another zenoh router, e.g. another host's stack at "
+        "tcp/10.0.0.2:7447 (repeatable; retried in the background)",
+    )  # fmt: skip
+    parser.add_argument(
         "--no-predictor", dest="predictor", action="store_false", default=sup, help="do not start a predictor"
     )
+    parser.add_argument(
+        "--predictor-vehicles", dest="predictor_vehicles", choices=PREDICTOR_VEHICLES, default=sup,
+        help="what the predictor serves: this stack's vehicles (own, the default: two stacks on one "
+        "network never forecast a vehicle twice) or every vehicle on the network (all)",
+    )  # fmt: skip
     parser.add_argument(
         "--ready-timeout", dest="ready_timeout_s", type=float, metavar="S", default=sup,
         help="wall seconds for the whole stack to become ready (60)",

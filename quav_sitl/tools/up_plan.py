@@ -1,8 +1,10 @@
 """What `quav up` starts: the stack's plan, a pure function of its config (docs/design.md §9).
 
 `plan` turns `quav up`'s validated config into one `ChildSpec` per child process, in the order of the
-status table: the router (unless ``--no-router``), per vehicle a plant (``--instance i``, TCP 4560+i),
-then per vehicle a controller (sysid i+1), then the predictor (unless ``--no-predictor``). A spec is
+status table: the router (unless ``--no-router``; meshed with ``--router-connect``'s routers), per
+vehicle a plant (``--instance i``, TCP 4560+i), then per vehicle a controller (sysid i+1), then the
+predictor (unless ``--no-predictor``; ``--vehicles`` of the stack's own unless ``--predictor-vehicles
+all``). A spec is
 what to run (``python -m quav_sitl.tools.cli ...``), with what extra environment, and what means ready
 (`Readiness`): no processes, no clocks; `quav_sitl.tools.up_supervisor` runs a plan. `START_ORDER` is
 the order in which the kinds are started, each group awaited before the next.
@@ -59,7 +61,11 @@ class StackConfig(Protocol):
     @property
     def router(self) -> bool: ...
     @property
+    def router_connect(self) -> tuple[str, ...]: ...
+    @property
     def predictor(self) -> bool: ...
+    @property
+    def predictor_serves(self) -> tuple[int, ...]: ...
     @property
     def duration_s(self) -> float | None: ...
     @property
@@ -114,7 +120,9 @@ def _zenoh_arguments(config: StackConfig, kind: str) -> list[str]:
     path = roles.file(kind)
     args = [] if path is None else ["--zenoh-config", path]
     if kind == "router":
-        return [*args, *(a for endpoint in config.router_endpoints for a in ("--zenoh-listen", endpoint))]
+        listen = [a for endpoint in config.router_endpoints for a in ("--zenoh-listen", endpoint)]
+        mesh = [a for endpoint in config.router_connect for a in ("--zenoh-connect", endpoint)]
+        return [*args, *listen, *mesh]
     if kind in roles.own_connect:
         return [*args, "--set", "zenoh.connect=[]"]  # with a config file, no endpoints keep the file's
     return [*args, *(a for endpoint in config.connect_endpoints for a in ("--zenoh-connect", endpoint))]
@@ -149,6 +157,8 @@ def plan(config: StackConfig) -> list[ChildSpec]:
         ))  # fmt: skip
     if config.predictor:
         model = [] if config.model is None else ["--model", config.model]
-        argv = [*base, "predictor", *model, *zenoh_args["predictor"], *common]
+        serves = config.predictor_serves
+        vehicles = ["--vehicles", ",".join(map(str, serves))] if serves else []
+        argv = [*base, "predictor", *model, *vehicles, *zenoh_args["predictor"], *common]
         children.append(ChildSpec("predictor", "predictor", tuple(argv), Readiness(line="serving")))
     return children

@@ -1,8 +1,8 @@
 """`quav up`'s status table (docs/design.md §9): pure formatting, printed once the stack is ready.
 
-The processes (name, pid, state), then the URLs a user needs: the stack's zenoh endpoints, each
-vehicle's MAVLink sysid, ground-station URLs and home, how to attach a ground station, `quav alerts`,
-and how to stop.
+The processes (name, pid, state), then the URLs a user needs: the stack's zenoh endpoints (and the
+routers its own meshes with), each vehicle's MAVLink sysid, ground-station URLs and home, the vehicles
+its predictor forecasts, how to attach a ground station, `quav alerts`, and how to stop.
 """
 
 from __future__ import annotations
@@ -31,6 +31,8 @@ def format_status_table(config: StatusConfig, rows: Sequence[tuple[str, str, str
     lines = ["quav up: the stack is ready", ""]
     lines += [f"  {r[0]:<{width[0]}}  {r[1]:>{width[1]}}  {r[2]}" for r in table]
     zenoh = ", ".join(config.connect_endpoints)
+    if config.router and config.router_connect:
+        zenoh += f" (this stack's router, meshed with {', '.join(config.router_connect)})"
     lines += ["", f"  zenoh:          {zenoh}"]
     for i in config.instances:
         home = home_for_instance(i)
@@ -39,6 +41,10 @@ def format_status_table(config: StatusConfig, rows: Sequence[tuple[str, str, str
             f"  {f'vehicle {vehicle_id(i)}:':<16}MAVLink sysid {vehicle_id(i)} to {urls}; "
             f"home {home.lat_deg:.6f}, {home.lon_deg:.6f}"
         )
+    if config.predictor:
+        serves = config.predictor_serves
+        what = f"vehicles {', '.join(map(str, serves))}" if serves else "every vehicle on the zenoh network"
+        lines.append(f"  forecasts:      {what} (quav/{{v}}/forecast, quav/{{v}}/alerts)")
     if not config.no_gcs:
         lines.append(
             f"  ground station: QGroundControl listens on udp {GCS_PORT} already; "

@@ -263,6 +263,17 @@ class Tokens:
             )  # fmt: skip
         return set(zenoh_io.alive_keys(self.session, timeout_s=0.5))
 
+    def wait_open(self, *, timeout_s: float, stop: threading.Event) -> bool:
+        """Open the session (if not yet) and wait up to ``timeout_s`` for it to join; True if it has."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            self()  # opens the session on first use, and warns once if it is slow to join
+            assert self.session is not None
+            if self.session.is_open:
+                return True
+            if time.monotonic() >= deadline or stop.wait(_POLL_S):
+                return False
+
     def close(self) -> None:
         if self.session is not None:
             self.session.close()
@@ -278,9 +289,12 @@ def supervise(
     out: IO[str],
     log_out: IO[str],
     tokens: Callable[[], set[str]],
+    preflight: Callable[[], str | None] | None = None,
 ) -> int:
     """Start ``children`` and supervise them until ``stop``, the plants' runs end (0), or a child dies
-    and ``policy`` says stop (1); ``status()`` (the status table) goes to ``out`` once all are ready."""
+    and ``policy`` says stop (1); ``status()`` (the status table) goes to ``out`` once all are ready.
+    ``preflight()``, once the router is ready and before anything else starts, may name a reason not to
+    start (the stack's vehicles already fly on the network): the stack then stops (1)."""
     deadline = time.monotonic() + ready_timeout_s
     # Start in groups and wait for each group (START_ORDER: the predictor before the plants, the
     # controllers last).
@@ -289,6 +303,8 @@ def supervise(
         for child in group:
             start_child(child, out=log_out)
         problem = wait_ready(group, deadline=deadline, stop=stop, tokens=tokens)
+        if problem is None and kind == START_ORDER[0] and preflight is not None and not stop.is_set():
+            problem = preflight()
         if problem is not None:
             _log.error("quav up: %s", problem)
             return 1
