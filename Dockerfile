@@ -44,8 +44,9 @@ RUN pip install . && quav --version
 
 RUN mkdir -p "$NUMBA_CACHE_DIR" \
     && quav simulate --scenario sitl-time-varying --duration 0.2 --out /tmp/warm-realistic.npz \
-    && quav simulate --scenario paper-time-varying --duration 0.2 --out /tmp/warm-paper.npz \
-    && rm /tmp/warm-realistic.npz /tmp/warm-paper.npz \
+    && for c in smc pid se3; do \
+        quav simulate --scenario paper-time-varying --controller $c --duration 0.2 --out /tmp/warm-$c.npz || exit 1; done \
+    && rm /tmp/warm-*.npz \
     && chmod -R a+rwX "$NUMBA_CACHE_DIR"
 
 # Run as a normal user; its home is the working directory (e.g. for --record files or a mounted volume).

@@ -3,8 +3,11 @@
 - ``controller_update_us_median``: SMC ``update`` (differentiator included) at 4 kHz (paper mode),
   median over 4,000 ticks of a closed-loop paper-time-varying run; ``..._realistic_us_median`` the same
   at 250 Hz with the realistic gains (16 differentiator sub-steps per tick);
-- ``paper_steps_per_s``: plant + SMC at 4 kHz in one process (`quav simulate`'s loop, recording at
-  500 Hz), over 10 s of sim time;
+- ``paper_steps_per_s``: plant + SMC at 4 kHz in one process, over 10 s of sim time: the path
+  `simulate("paper-time-varying", controller="smc")` takes (``paper_loop``: ``compiled``, the closed loop
+  of `firmware_bridge.harness.closed_loop`, when numba is there and ``QUAV_PHYSICS`` is not
+  ``reference``; else ``python``), recording at 500 Hz; ticks / the run's ``wall_s`` (the one-time
+  compile excluded);
 - ``realistic_60s_wall_s``: the 60 s sitl-time-varying run in process (1 kHz physics, 250 Hz control,
   allocation, truth state — the loopback MAVLink link is a later issue);
 - ``pid_update_us_median``, ``se3_update_us_median``: the baselines at 4 kHz.
@@ -22,6 +25,7 @@ import sys
 import time
 
 from firmware_bridge.control import make_controller
+from firmware_bridge.harness.closed_loop import why_not_compiled
 from firmware_bridge.harness.simulate import simulate, state_from_plant
 from firmware_bridge.trajectories import from_params
 from quav_sitl.contracts.params import load_setup
@@ -73,6 +77,7 @@ def main() -> int:
     out["se3_update_us_median"] = round(update_us_median("se3", "paper-time-varying"), 2)
     r = simulate("paper-time-varying", controller="smc", duration_s=paper_s)
     out["paper_steps_per_s"] = round(r.metadata["ticks"] / r.metadata["wall_s"], 1)
+    out["paper_loop"] = "python" if why_not_compiled(load_setup("paper-time-varying"), "smc") else "compiled"
     t0 = time.perf_counter()
     r = simulate("sitl-time-varying", controller="smc", duration_s=realistic_s)
     key = "realistic_60s_wall_s" if realistic_s == 60.0 else f"realistic_{realistic_s:g}s_wall_s"

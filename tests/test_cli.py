@@ -21,8 +21,8 @@ NAMES = [c.name for c in cli.SUBCOMMANDS]
 
 def test_every_design_subcommand_is_registered() -> None:
     assert set(NAMES) == {
-        "up", "router", "plant", "controller", "predictor", "simulate", "paper", "dataset", "record",
-        "train", "alerts",
+        "up", "router", "plant", "controller", "predictor", "simulate", "paper", "dataset", "montecarlo",
+        "record", "train", "alerts",
     }  # fmt: skip
 
 

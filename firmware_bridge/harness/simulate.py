@@ -97,6 +97,16 @@ def run_setup(
     n_ticks = round(duration * control_hz)
     if record_every is None:
         record_every = max(1, control_hz // MAX_RECORD_HZ)
+    if mode == FidelityMode.PAPER:
+        # paper mode: plant, reference and a built-in controller in one compiled loop when it can (bit for
+        # bit this loop, which stays the reference: firmware_bridge.harness.closed_loop)
+        from firmware_bridge.harness import closed_loop
+
+        if closed_loop.why_not_compiled(setup, controller, trajectory) is None:
+            assert isinstance(controller, str)
+            return closed_loop.run_compiled(
+                setup, controller=controller, duration_s=duration, record_every=record_every
+            )
     if isinstance(controller, str):
         spec = controller
         ctrl = make_controller(

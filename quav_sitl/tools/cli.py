@@ -101,6 +101,16 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         zenoh=False,
     ),
     Subcommand(
+        "montecarlo",
+        "many randomised paper-mode flights at once (compiled, batched)",
+        "Fly N randomised variants of a paper-mode scenario at once with the compiled closed loop (plant "
+        "and a batched SMC, PID or SE(3)) and write per-run metrics, summary statistics, error "
+        "percentile bands (.npz) and a plot (.png).",
+        "firmware_bridge.harness.montecarlo",
+        instance=False,
+        zenoh=False,
+    ),
+    Subcommand(
         "record",
         "record live zenoh telemetry and truth to CSV",
         "Subscribe to quav/*/telemetry and quav/*/truth and write one CSV recording per vehicle and run, "
