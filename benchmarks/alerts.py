@@ -1,6 +1,7 @@
 """Benchmark: the online predictor (issue 8) with real processes on loopback; prints one JSON object.
 
     python benchmarks/alerts.py [--model DIR] [--latency-s 40] [--load-vehicles 100]
+                                [--fleet-window-s 10] [--fleet-max 1000] [--fleet-budget-s 150]
                                 [--lockstep-duration 20] [--skip latency,load,lead,steps,lockstep]
 
 Every phase starts its own `quav router` on a free loopback port (``--zenoh-listen tcp/127.0.0.1:PORT``)
@@ -13,13 +14,27 @@ waits for readiness (a bound port, a liveliness token, a first message), never a
   it; ``sample_to_alert_ms_*`` is the wall time from publishing that sample to receiving the alert on
   ``quav/1/alerts`` (both clocks are this process's ``perf_counter``). ``sample_to_forecast_ms_*`` is the
   same for every forecast on ``quav/1/forecast``.
-- ``load``: the same while a load process (``--role load``) publishes ``--load-vehicles`` more vehicles
-  (2, 3, …) at 50 Hz each, staggered over the 20 ms period, with hover-like noise.
-  ``forecast_vehicles_per_s`` is the predictor's own count of vehicle-forecasts per second while the
-  load is on: its periodic ``stats:`` log lines whose interval lies inside the measurement window
-  (``..._whole_run`` divides its exit line's total by the time from its first to its last pass, the
-  one-vehicle warm-up included); ``offered_samples_per_s`` is what the load offered, so the two show
-  whether the predictor kept up.
+- ``load`` (also ``fleet``): fleets of simulated vehicles, each through a fresh predictor: 100, 200 and
+  ``--load-vehicles``, then the ceiling search, 100 vehicles further each time while the last fleet
+  lost nothing (up to ``--fleet-max`` vehicles and ``--fleet-budget-s`` wall seconds). A publisher
+  process (``--role fleet-load``) sends vehicles 1..N at 50 Hz in 10 groups staggered over the period;
+  one in ten are probes that raise and clear alerts over and over (bursts of 1.5 m, each probe at its
+  own phase), the others hover with noise. Vehicle ids stop at 255 (MAVLink system ids), so a fleet
+  of N > 255 is 255 vehicles at 50 x N / 255 Hz: the same forecasts a second (the predictor forecasts
+  every sample, whatever its rate). It waits until the predictor subscribes and serves every vehicle,
+  then 2 s, then measures ``--fleet-window-s`` (10 s) of samples. A subscriber process
+  (``--role fleet-count``) receives every forecast and alert. Both stamp with ``time.monotonic_ns``
+  (CLOCK_MONOTONIC: one clock for every process), so ``sample_to_alert_ms_*`` (``alert_ms`` every
+  level change, ``raise_ms`` the raises) and ``forecast_ms_*`` run from publishing a sample to
+  receiving what it caused. Counts over the window: ``offered`` (samples the publisher sent),
+  ``received`` (distinct forecasts the subscriber got for them), ``dropped`` = offered − received;
+  over the whole run (``whole_run``): offered (samples that complete a window), ``served`` (the
+  predictor's own count, its exit line), received, and where the difference went
+  (``lost_before_predictor``: never reached it; ``not_forecast``: its subscriber queue or backlog;
+  ``lost_after_predictor``). ``fleet_ceiling_vehicles`` is the largest fleet that lost nothing, with
+  every smaller one; ``forecast_vehicles_per_s`` the forecasts received a second at that fleet
+  (``..._whole_run``: the predictor's count over its first to last pass there), and
+  ``sample_to_alert_ms_p99_{N}vehicles`` the p99 at N vehicles.
 - ``lead``: router, plant (``python -m quav_sitl --scenario alert-ramp --speed max``), controller
   (``python -m firmware_bridge --no-gcs --record``) and predictor. ``alert_lead_time_s`` =
   (first sim time at or after the ramp's start at which the controller's recorded ``err_norm_m`` exceeds
@@ -139,13 +154,18 @@ _STOPPED_RE = re.compile(
 )
 
 
+_SKIPPED_RE = re.compile(r"samples skipped behind a backlog (\d+)")
+
+
 def _predictor_summary(log: Path) -> dict[str, Any]:
     text = log.read_text(errors="replace")
     match = _STOPPED_RE.search(text)
     if not match:
         raise SystemExit(f"the predictor did not report its forecasts:\n{text[-3000:]}")
     forecasts, passes, span = int(match.group(1)), int(match.group(2)), float(match.group(3))
+    skipped = _SKIPPED_RE.search(text)
     return {
+        "skipped_behind_backlog": int(skipped.group(1)) if skipped else 0,
         "forecasts": forecasts,
         "passes": passes,
         "span_s": span,
@@ -379,6 +399,311 @@ def _latency(tmp: Path, model: str | None, *, seconds: float, load_vehicles: int
         out["load"] = load_report
         out["offered_samples_per_s"] = round(load_report["sent"] / load_report["wall_s"] + RATE_HZ, 1)
     return out
+
+
+# ------------------------------------------------------------------------------------- fleet
+
+MAX_VEHICLE = 255  # vehicle ids are MAVLink system ids 1..255 (docs/design.md §6)
+_FORECAST_T_US = re.compile(rb'"t_us":(\d+)')
+
+
+def _fleet_rate_hz(vehicles: int) -> tuple[int, float]:
+    """(vehicles published, their rate): a fleet beyond 255 is 255 vehicles at 50 Hz x fleet / 255, the
+    same forecasts a second (the predictor forecasts every new sample, whatever its rate)."""
+    if vehicles <= MAX_VEHICLE:
+        return vehicles, RATE_HZ
+    return MAX_VEHICLE, RATE_HZ * vehicles / MAX_VEHICLE
+
+
+def _probe_cycle(lookback: int, clear_consecutive: int) -> list[float]:
+    """A probe vehicle's error, one value per sample: a burst that raises an alert, then low long enough
+    for the window to flush the burst and the clear to be confirmed."""
+    return [HIGH_M] * 6 + [LOW_M] * (lookback + clear_consecutive + 20)
+
+
+def _run_fleet_load(
+    endpoint: str, *, vehicles: int, rate_hz: float, probes: int, lookback: int, clear_consecutive: int,
+    warmup_s: float, window_s: float, out: Path,
+) -> None:  # fmt: skip
+    """``--role fleet-load``: vehicles 1..``vehicles`` at ``rate_hz`` each, in 10 groups staggered over a
+    period; vehicles 1..``probes`` raise and clear alerts over and over (`_probe_cycle`, each at its own
+    phase), the others hover with noise. It waits until the predictor subscribes (zenoh's matching
+    status), publishes until the predictor serves every vehicle (its liveliness tokens) and
+    ``warmup_s`` more, then measures ``window_s``: the samples k0 <= k < k1. Prints its counts as JSON
+    and writes every send time of the window (``time.monotonic_ns``, one clock for all processes) to
+    ``out``."""
+    import orjson
+    import zenoh
+
+    from quav_sitl.tools import zenoh_io
+    from quav_sitl.tools.process import stop_on_signals
+
+    rng = np.random.default_rng(vehicles)
+    ids = list(range(1, vehicles + 1))
+    groups = [ids[g::10] for g in range(10)]
+    cycle = _probe_cycle(lookback, clear_consecutive)
+    with (
+        stop_on_signals() as stop,
+        zenoh_io.open_session(zenoh_io.ZenohOptions(connect=(endpoint,))) as session,
+    ):
+        if not session.wait_open(timeout_s=20):
+            raise SystemExit("fleet-load: no router")
+        z = session.zenoh
+        pubs = {
+            v: z.declare_publisher(zenoh_io.telemetry_key(v), congestion_control=zenoh.CongestionControl.DROP)
+            for v in ids
+        }
+        deadline = time.monotonic() + 60
+        while not all(p.matching_status.matching for p in pubs.values()):  # the predictor subscribed
+            if stop.is_set() or time.monotonic() > deadline:
+                raise SystemExit("fleet-load: the predictor did not subscribe within 60 s")
+            time.sleep(0.01)
+        served = threading.Event()
+
+        def watch() -> None:  # liveliness queries off the publishing thread
+            while not stop.is_set() and time.monotonic() < deadline + 60:
+                if len(zenoh_io.alive_keys(session, "quav/*/alive/predictor", timeout_s=0.5)) >= vehicles:
+                    served.set()
+                    return
+                time.sleep(0.1)
+
+        threading.Thread(target=watch, daemon=True).start()
+        dicts = {v: _sample_dict(v, 1000 + v) for v in ids}
+        walk = np.zeros((vehicles, 3))
+        phase = {v: (v * 17) % len(cycle) for v in ids[:probes]}
+        k0 = k1 = None
+        sent_ns: np.ndarray | None = None
+        sent = failed = late = sent_window = 0
+        start = time.perf_counter()
+        k = 0
+        while not stop.is_set() and (k1 is None or k < k1):
+            if k0 is None and served.is_set():
+                k0 = k + math.ceil(warmup_s * rate_hz)
+                k1 = k0 + round(window_s * rate_hz)
+                sent_ns = np.zeros((vehicles, k1 - k0), dtype=np.int64)
+            if k0 is None and time.monotonic() > deadline + 60:
+                raise SystemExit("fleet-load: the predictor did not serve every vehicle within 120 s")
+            walk = 0.97 * walk + rng.normal(0.0, 0.004, walk.shape)
+            noisy = (walk + rng.normal(0.0, 0.003, walk.shape)).tolist()
+            t_us = DT_US * (k + 1)  # sample time: 50 Hz whatever the wall rate
+            in_window = k0 is not None and k0 <= k < k1  # type: ignore[operator]
+            for g, group in enumerate(groups):
+                delay = start + (k + g / 10) / rate_hz - time.perf_counter()
+                if delay > 0:
+                    time.sleep(delay)
+                elif delay < -0.02:
+                    late += 1
+                for v in group:
+                    d = dicts[v]
+                    err = (cycle[(k + phase[v]) % len(cycle)], 0.0, 0.0) if v in phase else noisy[v - 1]
+                    d["seq"], d["t_us"], d["t_s"] = k, t_us, t_us / 1e6
+                    d["err_enu_m"] = err = list(err)
+                    d["err_norm_m"] = math.sqrt(err[0] ** 2 + err[1] ** 2 + err[2] ** 2)
+                    d["pos_enu_m"] = [err[0], err[1], 2.0 + err[2]]
+                    payload = orjson.dumps(d)
+                    now_ns = time.monotonic_ns()
+                    try:
+                        pubs[v].put(payload)
+                    except zenoh.ZError:
+                        failed += 1
+                        continue
+                    sent += 1
+                    if in_window:
+                        sent_ns[v - 1, k - k0] = now_ns  # type: ignore[index,operator]
+                        sent_window += 1
+            k += 1
+        wall = time.perf_counter() - start
+        for p in pubs.values():
+            p.undeclare()
+    if sent_ns is None:
+        raise SystemExit("fleet-load: stopped before the measurement window")
+    np.save(out, sent_ns)
+    print(json.dumps({
+        "vehicles": vehicles, "rate_hz": rate_hz, "probes": probes, "k0": k0, "k1": k1, "samples": k,
+        "sent": sent, "failed": failed, "sent_window": sent_window, "late_groups": late, "wall_s": wall,
+    }), flush=True)  # fmt: skip
+
+
+def _run_fleet_count(endpoint: str, out: Path) -> None:
+    """``--role fleet-count``: receives every forecast and alert until SIGINT, stamping each with
+    ``time.monotonic_ns``; then writes them to ``out`` (.npz). Forecasts wait in a native zenoh FIFO
+    (no Python on zenoh's receiving thread, which therefore never waits for this process's GIL and never
+    backs up into the router) and are stamped when a reader thread takes them, so ``forecast_ms`` may
+    include this process's own delay; alerts (rare, the latency that matters) are stamped in zenoh's
+    callback, on arrival."""
+    import array
+
+    import orjson
+    import zenoh
+
+    from quav_sitl.tools import zenoh_io
+    from quav_sitl.tools.process import stop_on_signals
+
+    forecasts = array.array("q")  # vehicle, t_us, arrival, flattened
+    alerts: list[tuple[int, int, int, int]] = []  # vehicle, t_us, raise (1) or clear (0), arrival
+    vehicle_of: dict[str, int] = {}
+
+    def read_forecasts(sub: Any) -> None:
+        try:
+            for sample in sub:  # until the subscriber is undeclared
+                now = time.monotonic_ns()
+                key = str(sample.key_expr)
+                vehicle = vehicle_of.get(key)
+                if vehicle is None:
+                    vehicle = vehicle_of[key] = zenoh_io.vehicle_from_key(key) or 0
+                match = _FORECAST_T_US.search(sample.payload.to_bytes())
+                forecasts.extend((vehicle, int(match.group(1)) if match else -1, now))
+        except zenoh.ZError:
+            pass
+
+    def on_alert(sample: Any) -> None:
+        now = time.monotonic_ns()
+        obj = orjson.loads(sample.payload.to_bytes())
+        alerts.append((int(obj["vehicle"]), int(obj["t_us"]), int(obj["level"] != "clear"), now))
+
+    with (
+        stop_on_signals() as stop,
+        zenoh_io.open_session(zenoh_io.ZenohOptions(connect=(endpoint,))) as session,
+    ):
+        if not session.wait_open(timeout_s=20):
+            raise SystemExit("fleet-count: no router")
+        fsub = session.zenoh.declare_subscriber("quav/*/forecast", zenoh.handlers.FifoChannel(1 << 18))
+        reader = threading.Thread(target=read_forecasts, args=(fsub,), daemon=True)
+        reader.start()
+        asub = session.zenoh.declare_subscriber("quav/*/alerts", on_alert)
+        print("ready", flush=True)
+        stop.wait()
+        asub.undeclare()
+        fsub.undeclare()
+        reader.join(timeout=5.0)
+    np.savez(
+        out,
+        forecasts=np.asarray(forecasts, dtype=np.int64).reshape(-1, 3),
+        alerts=np.asarray(alerts, dtype=np.int64).reshape(-1, 4),
+    )
+
+
+def _fleet_size(
+    tmp: Path, endpoint: str, model: str | None, *, fleet: int, window_s: float, warmup_s: float
+) -> dict[str, Any]:
+    """One fleet size through a fresh predictor: offered (publisher), served (predictor), received
+    (subscriber), dropped, and the sample-to-alert and sample-to-forecast latencies."""
+    from predictor_service.service import PredictorConfig
+
+    vehicles, rate_hz = _fleet_rate_hz(fleet)
+    probes = max(1, vehicles // 10)
+    lookback = _lookback(model)
+    tag = f"fleet{fleet}"
+    me = str(Path(__file__).resolve())
+    procs: list[subprocess.Popen[bytes]] = []
+    load_avg_start = [round(x, 2) for x in os.getloadavg()]
+    try:
+        recv = str(tmp / f"{tag}-recv.npz")
+        counter = _spawn(
+            [me, "--role", "fleet-count", "--endpoint", endpoint, "--out", recv], log=tmp / f"count-{tag}.log"
+        )
+        procs.append(counter)
+        assert counter.stdout is not None
+        if counter.stdout.readline().strip() != b"ready":
+            raise SystemExit(f"the forecast counter did not start:\n{(tmp / f'count-{tag}.log').read_text()}")
+        predictor = _predictor(endpoint, model, log=tmp / f"predictor-{tag}.log")
+        procs.append(predictor)
+        load = _spawn(
+            [me, "--role", "fleet-load", "--endpoint", endpoint, "--load-vehicles", str(vehicles),
+             "--rate-hz", str(rate_hz), "--probes", str(probes), "--lookback", str(lookback),
+             "--clear-consecutive", str(PredictorConfig().clear_consecutive), "--warmup-s", str(warmup_s),
+             "--window-s", str(window_s), "--out", str(tmp / f"{tag}-sent.npy")],
+            log=tmp / f"load-{tag}.log",
+        )  # fmt: skip
+        procs.append(load)
+        out, _ = load.communicate(timeout=warmup_s + window_s + 240)
+        if load.returncode != 0:
+            raise SystemExit(f"the fleet load failed:\n{(tmp / f'load-{tag}.log').read_text()[-3000:]}")
+        deadline = time.monotonic() + 1.0  # forecasts still in flight; any later one counts as dropped
+        while time.monotonic() < deadline:
+            time.sleep(0.05)
+        _stop(counter)
+        _stop(predictor)
+    finally:
+        for proc in reversed(procs):
+            _stop(proc)
+    report = json.loads(out.decode().strip().splitlines()[-1])
+    sent_ns = np.load(tmp / f"{tag}-sent.npy")
+    received = np.load(tmp / f"{tag}-recv.npz")
+    k0, k1 = int(report["k0"]), int(report["k1"])
+    t_lo, t_hi = DT_US * (k0 + 1), DT_US * k1  # the window's samples, k0 <= k < k1
+    f = received["forecasts"]
+    f = f[(f[:, 0] >= 1) & (f[:, 0] <= vehicles)]
+    in_window = f[(f[:, 1] >= t_lo) & (f[:, 1] <= t_hi)]
+    # one forecast per (vehicle, sample): a repeat would be a bug, not a forecast served twice
+    keys = np.unique(in_window[:, 0] * (1 << 40) + in_window[:, 1])
+    k_of = in_window[:, 1] // DT_US - 1 - k0
+    sent_at = sent_ns[in_window[:, 0] - 1, k_of]
+    forecast_ms = ((in_window[:, 2] - sent_at) / 1e6)[sent_at > 0]
+    a = received["alerts"]
+    a = a[(a[:, 0] >= 1) & (a[:, 0] <= vehicles) & (a[:, 1] >= t_lo) & (a[:, 1] <= t_hi)]
+    a_sent = sent_ns[a[:, 0] - 1, a[:, 1] // DT_US - 1 - k0]
+    alert_ms = ((a[:, 3] - a_sent) / 1e6)[a_sent > 0]
+    raise_ms = ((a[:, 3] - a_sent) / 1e6)[(a_sent > 0) & (a[:, 2] == 1)]
+    summary = _predictor_summary(tmp / f"predictor-{tag}.log")
+    offered = int(report["sent_window"])
+    received_n = len(keys)
+    offered_total = report["sent"] - vehicles * (lookback - 1)  # every sample that completes a window
+    result: dict[str, Any] = {
+        "fleet": fleet, "vehicles": vehicles, "rate_hz": round(rate_hz, 3), "probe_vehicles": probes,
+        "window_s": window_s,
+        "offered": offered, "received": received_n, "dropped": offered - received_n,
+        "repeated": len(in_window) - received_n,
+        "offered_per_s": round(offered / window_s, 1),
+        "forecast_vehicles_per_s": round(received_n / window_s, 1),
+        **_percentiles(alert_ms.tolist(), "alert_ms"),
+        **_percentiles(raise_ms.tolist(), "raise_ms"),
+        **_percentiles(forecast_ms.tolist(), "forecast_ms"),
+        "whole_run": {
+            "offered": offered_total, "served": summary["forecasts"],
+            "received": len(f), "dropped": offered_total - len(f),
+            # where: samples that never reached the predictor (zenoh drops on the way), samples it
+            # could not forecast, forecasts that never reached the subscriber
+            "lost_before_predictor": offered_total - summary["forecasts"] - summary["subscriber_dropped"]
+            - (summary["skipped_behind_backlog"] or 0),
+            "not_forecast": summary["subscriber_dropped"] + (summary["skipped_behind_backlog"] or 0),
+            "lost_after_predictor": summary["forecasts"] - len(f),
+            "served_per_s": round(summary["forecasts"] / summary["span_s"], 1) if summary["span_s"] else None,
+        },
+        "predictor": summary,
+        "load": {k: report[k] for k in ("sent", "failed", "late_groups", "wall_s")},
+        "load_average_start": load_avg_start,
+        "load_average_end": [round(x, 2) for x in os.getloadavg()],
+    }  # fmt: skip
+    return result
+
+
+def _fleet(
+    tmp: Path, model: str | None, *, sizes: list[int], ceiling_max: int, step: int, window_s: float,
+    warmup_s: float, budget_s: float,
+) -> dict[str, Any]:  # fmt: skip
+    """The fleet sizes asked for, then the ceiling: sizes ``step`` apart above the largest, while the
+    last was served with none dropped (up to ``ceiling_max`` vehicles and ``budget_s`` wall seconds)."""
+    runs: dict[int, dict[str, Any]] = {}
+    started = time.monotonic()
+    with _router(tmp) as endpoint:
+        for fleet in sizes:
+            runs[fleet] = _fleet_size(tmp, endpoint, model, fleet=fleet, window_s=window_s, warmup_s=warmup_s)
+        fleet = max(sizes)
+        while (
+            runs[fleet]["dropped"] == 0
+            and fleet + step <= ceiling_max
+            and time.monotonic() - started < budget_s
+        ):
+            fleet += step
+            runs[fleet] = _fleet_size(tmp, endpoint, model, fleet=fleet, window_s=window_s, warmup_s=warmup_s)
+    clean = [n for n, r in sorted(runs.items()) if r["dropped"] == 0]
+    ceiling = None
+    for n in sorted(runs):  # the largest size such that it and every smaller one lost nothing
+        if runs[n]["dropped"] != 0:
+            break
+        ceiling = n
+    return {"runs": runs, "ceiling": ceiling, "clean": clean, "searched_to": max(runs)}
 
 
 # ------------------------------------------------------------------------------------- lead time
@@ -626,7 +951,8 @@ def _lockstep(tmp: Path, model: str | None, *, duration: float, with_predictor: 
 
 
 def main(*, model: str | None, latency_s: float, load_vehicles: int, lockstep_duration: float,
-         skip: set[str], keep: str | None) -> dict[str, Any]:  # fmt: skip
+         skip: set[str], keep: str | None, fleet_window_s: float = 10.0, fleet_max: int = 1000,
+         fleet_budget_s: float = 150.0) -> dict[str, Any]:  # fmt: skip
     from predictor_service.alerting import Thresholds
     from predictor_service.threads import configure_torch_threads
 
@@ -643,15 +969,29 @@ def main(*, model: str | None, latency_s: float, load_vehicles: int, lockstep_du
             one = _latency(tmp, model, seconds=latency_s, load_vehicles=0)
             result["sample_to_alert_ms_p99_1vehicle"] = one.get("alert_ms_p99")
             result["latency_1vehicle"] = one
-        if "load" not in skip:
-            many = _latency(tmp, model, seconds=latency_s, load_vehicles=load_vehicles)
-            result[f"sample_to_alert_ms_p99_{load_vehicles}vehicles"] = many.get("alert_ms_p99")
-            summary = many["predictor"]
-            # while the load is on (the predictor's periodic stats inside the measurement window); the
-            # whole run's figure (warm-up with one vehicle included) beside it
-            result["forecast_vehicles_per_s"] = summary["in_window"]["forecasts_per_s"]
-            result["forecast_vehicles_per_s_whole_run"] = round(summary["forecasts"] / summary["span_s"], 1)
-            result[f"latency_{load_vehicles}vehicles"] = many
+        if not {"load", "fleet"} & skip:
+            sizes = sorted({load_vehicles, 100, 200})
+            fleet = _fleet(
+                tmp, model, sizes=sizes, ceiling_max=fleet_max, step=100, window_s=fleet_window_s,
+                warmup_s=2.0, budget_s=fleet_budget_s,
+            )  # fmt: skip
+            runs = fleet["runs"]
+            for n in sizes:
+                result[f"sample_to_alert_ms_p99_{n}vehicles"] = runs[n].get("alert_ms_p99")
+            ceiling = fleet["ceiling"]
+            at = runs[ceiling] if ceiling is not None else None
+            # served with none dropped: the subscriber's count over the window, at the ceiling
+            result["forecast_vehicles_per_s"] = at["forecast_vehicles_per_s"] if at else None
+            result["forecast_vehicles_per_s_whole_run"] = at["whole_run"]["served_per_s"] if at else None
+            result["fleet_ceiling_vehicles"] = ceiling
+            result["fleet_searched_to_vehicles"] = fleet["searched_to"]
+            result["fleet"] = [
+                {k: r[k] for k in ("fleet", "rate_hz", "offered", "received", "dropped", "alert_ms_p99",
+                                   "forecast_ms_p99", "forecast_vehicles_per_s") if k in r}
+                for _, r in sorted(runs.items())
+            ]  # fmt: skip
+            for n, r in sorted(runs.items()):
+                result[f"latency_{n}vehicles"] = r
         if "lead" not in skip:
             lead = _lead(tmp, model, thresholds=thresholds)
             result["alert_lead_time_s"] = lead.pop("alert_lead_time_s")
@@ -691,23 +1031,52 @@ if __name__ == "__main__":
         "--lockstep-duration", type=float, default=20.0, help="sim seconds per lockstep run (20)"
     )
     parser.add_argument(
-        "--skip", default="", help="comma-separated phases to skip: latency,load,lead,steps,lockstep"
+        "--fleet-window-s", type=float, default=10.0, help="wall seconds measured per fleet size (10)"
     )
+    parser.add_argument(
+        "--fleet-max", type=int, default=1000, help="the largest fleet the ceiling search tries (1000)"
+    )
+    parser.add_argument(
+        "--fleet-budget-s", type=float, default=150.0,
+        help="wall seconds after which the ceiling search tries no larger fleet (150)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--skip", default="",
+        help="comma-separated phases to skip: latency,load (also: fleet),lead,steps,lockstep",
+    )  # fmt: skip
     parser.add_argument(
         "--keep", metavar="DIR", default=None, help="keep the process logs and recording in DIR"
     )
-    parser.add_argument("--role", choices=("load", "plant"), help=argparse.SUPPRESS)
+    parser.add_argument(
+        "--role", choices=("load", "plant", "fleet-load", "fleet-count"), help=argparse.SUPPRESS
+    )
     parser.add_argument("--endpoint", help=argparse.SUPPRESS)
     parser.add_argument("--first-vehicle", type=int, default=2, help=argparse.SUPPRESS)
     parser.add_argument("--max-s", type=float, default=60.0, help=argparse.SUPPRESS)
+    parser.add_argument("--rate-hz", type=float, default=RATE_HZ, help=argparse.SUPPRESS)
+    parser.add_argument("--probes", type=int, default=1, help=argparse.SUPPRESS)
+    parser.add_argument("--lookback", type=int, default=32, help=argparse.SUPPRESS)
+    parser.add_argument("--clear-consecutive", type=int, default=25, help=argparse.SUPPRESS)
+    parser.add_argument("--warmup-s", type=float, default=2.0, help=argparse.SUPPRESS)
+    parser.add_argument("--window-s", type=float, default=10.0, help=argparse.SUPPRESS)
+    parser.add_argument("--out", type=Path, help=argparse.SUPPRESS)
     parser.add_argument("rest", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
     ns = parser.parse_args()
     if ns.role == "load":
         _run_load(ns.endpoint, ns.first_vehicle, ns.load_vehicles, ns.max_s)
     elif ns.role == "plant":
         _run_plant([a for a in ns.rest if a != "--"])
+    elif ns.role == "fleet-load":
+        _run_fleet_load(
+            ns.endpoint, vehicles=ns.load_vehicles, rate_hz=ns.rate_hz, probes=ns.probes,
+            lookback=ns.lookback, clear_consecutive=ns.clear_consecutive,
+            warmup_s=ns.warmup_s, window_s=ns.window_s, out=ns.out,
+        )  # fmt: skip
+    elif ns.role == "fleet-count":
+        _run_fleet_count(ns.endpoint, ns.out)
     else:
         print(json.dumps(main(
             model=ns.model, latency_s=ns.latency_s, load_vehicles=ns.load_vehicles,
             lockstep_duration=ns.lockstep_duration, skip={s for s in ns.skip.split(",") if s}, keep=ns.keep,
+            fleet_window_s=ns.fleet_window_s, fleet_max=ns.fleet_max, fleet_budget_s=ns.fleet_budget_s,
         )))  # fmt: skip

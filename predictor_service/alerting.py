@@ -16,6 +16,10 @@ Nothing here touches zenoh, clocks or files; `predictor_service.service` is the 
   been silent too long, and `forecast_pending` forecasts every vehicle with a new sample in one batch.
   Forecasts are rounded to `FORECAST_DECIMALS` (10 µm) before the hysteresis sees them and before they
   are published: far below any error that matters, and the JSON payload is shorter and faster to encode.
+
+The service runs the fleet path (`predictor_service.fleet`, `predictor_service.decoding`): the same
+logic in arrays for hundreds of vehicles, held to these per-vehicle classes by
+tests/test_predictor_fleet.py; these stay its plain reference.
 """
 
 from __future__ import annotations
@@ -34,6 +38,7 @@ from predictor_service.features import DERIVED
 from quav_sitl.contracts import schema
 
 __all__ = [
+    "FLOAT32_MAX",
     "FORECAST_DECIMALS",
     "AlertLevel",
     "AlertState",
@@ -44,12 +49,14 @@ __all__ = [
     "VehicleForecast",
     "VehicleTracker",
     "VehicleWindow",
+    "checked_row",
+    "feature_plan",
     "feature_reader",
     "forecast_pending",
     "rounded_forecasts",
 ]
 
-_FLOAT32_MAX = float(np.finfo(np.float32).max)
+FLOAT32_MAX = float(np.finfo(np.float32).max)  # the largest value a window row holds
 FORECAST_DECIMALS = 5  # metres: 10 µm
 _FLAT_RE = re.compile(r"^(.+)_([0-9]+)$")
 _TELEMETRY_FIELDS = frozenset(f.name for f in fields(schema.Telemetry))
@@ -136,12 +143,12 @@ class AlertState:
         return None
 
 
-def feature_reader(names: Sequence[str]) -> Callable[[schema.Telemetry], list[float]]:
-    """A function returning the named features of a telemetry record (``err_enu_m_0`` → ``err_enu_m[0]``;
-    a derived feature of `features.DERIVED` is computed from its inputs).
-
-    Raises ValueError for a name that is no telemetry field. The function raises `schema.SchemaError`
-    when a feature is null (or not a number) in the record.
+def feature_plan(
+    names: Sequence[str],
+) -> tuple[list[tuple[str, int | None]], list[tuple[str, tuple[int, ...], Callable[..., float] | None]]]:
+    """How to read the named features off a telemetry record: every telemetry value needed, once, as
+    (field, index or None), and per feature its name, the positions of its inputs among those values
+    and its function (None: the value itself). Raises ValueError for a name that is no telemetry field.
     """
 
     def getter(name: str) -> tuple[str, int | None]:
@@ -152,7 +159,6 @@ def feature_reader(names: Sequence[str]) -> Callable[[schema.Telemetry], list[fl
             raise ValueError(f"feature {name!r} is not a telemetry field")
         return (match.group(1), int(match.group(2)))
 
-    # every telemetry value needed, once; per feature, the positions of its inputs and its function
     inputs: list[tuple[str, int | None]] = []
     plan: list[tuple[str, tuple[int, ...], Callable[..., float] | None]] = []
     for name in names:
@@ -164,6 +170,28 @@ def feature_reader(names: Sequence[str]) -> Callable[[schema.Telemetry], list[fl
                 inputs.append(item)
             positions.append(inputs.index(item))
         plan.append((name, tuple(positions), None if derived is None else derived.fn))
+    return inputs, plan
+
+
+def checked_row(row: list[float], schema_name: str) -> list[float]:
+    """`row` if every value fits the float32 window; SchemaError (one kind) otherwise."""
+    for value in row:
+        if not -FLOAT32_MAX <= value <= FLOAT32_MAX:  # the window is float32: it would hold inf
+            raise schema.SchemaError(
+                f"{schema_name}: a feature is beyond float32's range ({value!r})",
+                kind=f"{schema_name}: a feature beyond float32",
+            )
+    return row
+
+
+def feature_reader(names: Sequence[str]) -> Callable[[schema.Telemetry], list[float]]:
+    """A function returning the named features of a telemetry record (``err_enu_m_0`` → ``err_enu_m[0]``;
+    a derived feature of `features.DERIVED` is computed from its inputs).
+
+    Raises ValueError for a name that is no telemetry field. The function raises `schema.SchemaError`
+    when a feature is null (or not a number) in the record.
+    """
+    inputs, plan = feature_plan(names)
     field_names = list(dict.fromkeys(f for f, _ in inputs))
     get_fields = operator.attrgetter(*field_names)
     steps = [(field_names.index(f), index) for f, index in inputs]
@@ -336,13 +364,7 @@ class VehicleTracker:
         """Add one sample; None if the vehicle is not served. Raises SchemaError for a null feature."""
         if self.vehicles and record.vehicle not in self.vehicles:
             return None
-        row = self._read(record)
-        for value in row:
-            if not -_FLOAT32_MAX <= value <= _FLOAT32_MAX:  # the window is float32: it would hold inf
-                raise schema.SchemaError(
-                    f"{record.SCHEMA}: a feature is beyond float32's range ({value!r})",
-                    kind=f"{record.SCHEMA}: a feature beyond float32",
-                )
+        row = checked_row(self._read(record), record.SCHEMA)
         entry = self._vehicles.get(record.vehicle)
         if entry is None:
             entry = _Vehicle(

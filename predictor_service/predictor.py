@@ -13,6 +13,7 @@ produced by the command in ``predictor_service/README.md``).
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -78,7 +79,8 @@ class Predictor:
         expected = ("B", self.lookback, len(self.features))
         if x.ndim != 3 or x.shape[1:] != expected[1:]:
             raise ValueError(f"windows must have shape {expected}, got {windows.shape}")
-        if not np.all(np.isfinite(x)):
+        # one float64 sum instead of a mask: float32 values cannot overflow it, a NaN or an inf carries
+        if not math.isfinite(np.sum(x, dtype=np.float64)):
             raise ValueError("windows must be finite (no NaN or inf)")
         with torch.inference_mode():
             out = self.net(torch.from_numpy(np.ascontiguousarray(x))).numpy().astype(np.float64)

@@ -3,23 +3,32 @@
 It loads an artifact (the packaged default unless ``model_dir`` is given), subscribes to
 ``quav/*/telemetry`` (or ``quav/{v}/telemetry`` for each of ``vehicles``) through a channel, and runs
 event-driven: it waits for a sample, drains everything waiting, adds each sample to its vehicle's
-window, then forecasts every vehicle with a new sample in one batched pass and publishes, on a level
-change, ``quav/{v}/alerts`` (all of the pass's alerts first: they are what a user waits for) and then
-every ``quav/{v}/forecast``. Malformed samples are counted per
-kind, logged once per kind and skipped. A vehicle is served (liveliness token
-``quav/{v}/alive/predictor``) from its first sample until it has been silent for ``vehicle_timeout_s``.
-The pure logic lives in `predictor_service.alerting`.
+window, then forecasts every new sample in one batched pass and publishes, on a level change,
+``quav/{v}/alerts`` (all of the pass's alerts first: they are what a user waits for) and then every
+``quav/{v}/forecast``. Every sample gets its forecast: when the loop fell behind for a moment, a
+vehicle's waiting samples are forecast oldest first, up to ``backlog_samples`` behind its newest
+(`fleet.FleetTracker`). Malformed samples are counted per kind, logged once per kind and skipped. A
+vehicle is served (liveliness token ``quav/{v}/alive/predictor``) from its first sample until it has
+been silent for ``vehicle_timeout_s``.
+The pure logic lives in `predictor_service.alerting` and `predictor_service.fleet`.
 
-Forecasts are the hot path (one per vehicle per sample: 5,000/s for 100 vehicles at 50 Hz), so their
-payload is built by `forecast_payload` (orjson) without re-validating what the service itself computed;
-a test holds it to ``schema.encode(schema.Forecast(...))`` value for value and decodes it with
-`schema.decode`. Alerts (rare) go through `schema.encode`.
+Forecasts are the hot path (one per vehicle per sample: 10,000/s for 200 vehicles at 50 Hz), and each
+step of it has a fast path held to a plain reference by a test:
+- a sample is decoded straight to its window row by `decoding.RowDecoder` (orjson and exact type checks;
+  anything unusual goes through `schema.decode`, so that bad input is refused with the same kind);
+- the windows and alert states of all vehicles live in arrays (`fleet.FleetTracker`, held to
+  `alerting.VehicleTracker` + `alerting.forecast_pending`), gathered into one preallocated batch for
+  one torch forward per pass;
+- a forecast's payload is one orjson call on its row of the pass's array (`forecast_payloads`, held to
+  `forecast_payload`, itself held to ``schema.encode(schema.Forecast(...))`` value for value).
+Alerts (rare) go through `schema.encode`.
 """
 
 from __future__ import annotations
 
 import argparse
 import functools
+import gc
 import logging
 import math
 import threading
@@ -28,9 +37,12 @@ from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
 import orjson
 
-from predictor_service.alerting import Thresholds, VehicleForecast, VehicleTracker, forecast_pending
+from predictor_service.alerting import Thresholds, Transition
+from predictor_service.decoding import RowDecoder
+from predictor_service.fleet import FleetPass, FleetTracker
 from quav_sitl.contracts import schema
 from quav_sitl.contracts.config import InvalidValue
 from quav_sitl.tools.options import build_config
@@ -39,6 +51,7 @@ from quav_sitl.tools.zenoh_io import ZenohOptions
 __all__ = ["PredictorConfig", "add_arguments", "main", "run"]
 
 _WAIT_S = 0.05  # how long one wait for a sample lasts before the loop checks its bounds
+_EXPIRE_EVERY_S = 0.1  # how often silent vehicles are looked for (not after every pass)
 STATS_EVERY_S = 10.0  # wall seconds between the "stats:" log lines (forecasts a second, vehicles)
 
 
@@ -60,6 +73,30 @@ def forecast_payload(
     })  # fmt: skip
 
 
+def forecast_payloads(
+    batch: FleetPass, *, dt_s: float, horizon_s: float, model: str
+) -> list[tuple[int, bytes | None]]:
+    """`forecast_payload` for every vehicle of a pass, from its rounded ``(B, H)`` array: (vehicle, payload),
+    the payload None for a forecast with a NaN or an infinity (never published)."""
+    finite = np.isfinite(batch.forecasts_m).all(axis=1).tolist()
+    body: dict[str, Any] = {
+        "schema": schema.Forecast.SCHEMA, "vehicle": 0, "run_id": 0, "t_s": 0.0, "t_us": 0,
+        "dt_s": dt_s, "horizon_s": horizon_s, "err_norm_pred_m": None, "model": model,
+    }  # fmt: skip
+    dumps, option = orjson.dumps, orjson.OPT_SERIALIZE_NUMPY  # a float64 row as orjson writes floats
+    out: list[tuple[int, bytes | None]] = []
+    for vehicle, run_id, t_s, t_us, row, ok in zip(
+        batch.vehicles, batch.run_ids, batch.t_s, batch.t_us, batch.forecasts_m, finite, strict=True
+    ):
+        if not ok:
+            out.append((vehicle, None))
+            continue
+        body["vehicle"], body["run_id"], body["t_s"], body["t_us"] = vehicle, run_id, t_s, t_us
+        body["err_norm_pred_m"] = row
+        out.append((vehicle, dumps(body, option=option)))
+    return out
+
+
 @dataclass(frozen=True)
 class PredictorConfig:
     model_dir: str | None = None  # None: the packaged default model
@@ -72,6 +109,9 @@ class PredictorConfig:
     consecutive: int = 3
     clear_consecutive: int = 25  # forecasts in a row below clear_m before an alert clears (0.5 s at 50 Hz)
     vehicle_timeout_s: float = 5.0  # wall time without samples before a vehicle is dropped
+    # when the service fell behind, samples of one vehicle still forecast behind its newest (200 ms at
+    # 50 Hz); an older one is skipped and counted, so that a long stall does not grow the latency
+    backlog_samples: int = 10
     max_runtime_s: float | None = None
     log_level: str = "INFO"
     zenoh: ZenohOptions = field(default_factory=ZenohOptions)
@@ -84,6 +124,8 @@ class PredictorConfig:
             raise InvalidValue("consecutive", f"must be >= 1, got {self.consecutive}")
         if self.clear_consecutive < 1:
             raise InvalidValue("clear_consecutive", f"must be >= 1, got {self.clear_consecutive}")
+        if not 0 <= self.backlog_samples <= 1000:
+            raise InvalidValue("backlog_samples", f"must be 0..1000, got {self.backlog_samples}")
         if not (self.vehicle_timeout_s > 0 and math.isfinite(self.vehicle_timeout_s)):
             raise InvalidValue(
                 "vehicle_timeout_s", f"must be a finite number > 0, got {self.vehicle_timeout_s}"
@@ -145,7 +187,9 @@ class _Outputs:
 
     def __init__(self, session: Any, model: Any) -> None:
         self.session = session
-        self.model = model
+        self.dt_s = float(model.dt_s)
+        self.horizon_s = model.horizon * model.dt_s
+        self.name = str(model.card.get("name", ""))
         self.by_vehicle: dict[int, tuple[Any, Any, Any]] = {}
         self.dropped = 0
         self.nonfinite = 0  # forecasts with a NaN or an infinity: not published
@@ -165,31 +209,29 @@ class _Outputs:
         for entity in self.by_vehicle.pop(vehicle, ()):
             entity.undeclare()
 
-    def publish_forecast(self, result: VehicleForecast, log: logging.Logger) -> None:
-        forecast_pub, _, _ = self.by_vehicle[result.vehicle]
-        try:
-            payload = forecast_payload(
-                vehicle=result.vehicle, run_id=result.run_id, t_s=result.t_s, t_us=result.t_us,
-                dt_s=self.model.dt_s, horizon_s=self.model.horizon * self.model.dt_s,
-                err_norm_pred_m=result.err_norm_pred_m, model=str(self.model.card.get("name", "")),
-            )  # fmt: skip
-        except ValueError:
-            self.nonfinite += 1
-            if self.nonfinite == 1:
-                log.warning(
-                    "vehicle %d: the model forecast a NaN or infinity (not published; counted)",
-                    result.vehicle,
-                )
-            return
-        if not forecast_pub.put(payload):
-            self.dropped += 1
+    def publish(self, batch: FleetPass, log: logging.Logger) -> None:
+        """The pass's level changes (what a user waits for), then its forecasts."""
+        for i, transition in batch.transitions:
+            self.publish_alert(
+                batch.vehicles[i], batch.run_ids[i], batch.t_s[i], batch.t_us[i], transition, log
+            )
+        for vehicle, payload in forecast_payloads(
+            batch, dt_s=self.dt_s, horizon_s=self.horizon_s, model=self.name
+        ):
+            if payload is None:
+                self.nonfinite += 1
+                if self.nonfinite == 1:
+                    log.warning(
+                        "vehicle %d: the model forecast a NaN or infinity (not published; counted)", vehicle
+                    )
+            elif not self.by_vehicle[vehicle][0].put(payload):
+                self.dropped += 1
 
-    def publish_alert(self, result: VehicleForecast, log: logging.Logger) -> None:
-        _, alerts_pub, _ = self.by_vehicle[result.vehicle]
-        horizon_s = self.model.horizon * self.model.dt_s
-        tr = result.transition
-        if tr is None:
-            return
+    def publish_alert(
+        self, vehicle: int, run_id: int, t_s: float, t_us: int, tr: Transition, log: logging.Logger
+    ) -> None:
+        _, alerts_pub, _ = self.by_vehicle[vehicle]
+        horizon_s = self.horizon_s
         if tr.level == "clear":
             message = f"predicted peak {tr.peak_pred_m:.3f} m is below {tr.threshold_m:g} m: cleared"
         else:
@@ -198,10 +240,10 @@ class _Outputs:
                 f"(> {tr.level} threshold {tr.threshold_m:g} m)"
             )
         alert = schema.Alert(
-            vehicle=result.vehicle, run_id=result.run_id, t_s=result.t_s, t_us=result.t_us, level=tr.level,
+            vehicle=vehicle, run_id=run_id, t_s=t_s, t_us=t_us, level=tr.level,
             peak_pred_m=tr.peak_pred_m, threshold_m=tr.threshold_m, horizon_s=horizon_s, message=message,
         )  # fmt: skip
-        log.info("vehicle %d: %s at t=%.2f s: %s", result.vehicle, tr.level, result.t_s, message)
+        log.info("vehicle %d: %s at t=%.2f s: %s", vehicle, tr.level, t_s, message)
         if not alerts_pub.put(schema.encode(alert)):
             self.dropped += 1
 
@@ -215,13 +257,15 @@ def serve(config: PredictorConfig, *, stop: threading.Event, session: Any, model
     from quav_sitl.tools import zenoh_io
 
     log = logging.getLogger("quav.predictor")
-    tracker = VehicleTracker(
+    decoder = RowDecoder(tuple(model.features))
+    tracker = FleetTracker(
         lookback=model.lookback,
-        features=tuple(model.features),
+        n_features=len(model.features),
         thresholds_for=config.thresholds_for,
         consecutive=config.consecutive,
         clear_consecutive=config.clear_consecutive,
         vehicles=frozenset(config.vehicles),
+        backlog=config.backlog_samples,
     )
     keys = [zenoh_io.telemetry_key(v) for v in config.vehicles] or ["quav/*/telemetry"]
     subscriber = zenoh_io.declare_subscriber_channels(session, keys)
@@ -231,7 +275,7 @@ def serve(config: PredictorConfig, *, stop: threading.Event, session: Any, model
     stats_since_s, stats_forecasts, stats_passes = time.monotonic(), 0, 0
     first_pass_s: float | None = None
     last_pass_s: float | None = None
-    started = time.monotonic()
+    started = expired_at = time.monotonic()
     log.info(
         "serving %s with model %r (lookback %d, horizon %d x %g s)",
         ", ".join(keys), model.card.get("name"), model.lookback, model.horizon, model.dt_s,
@@ -246,7 +290,7 @@ def serve(config: PredictorConfig, *, stop: threading.Event, session: Any, model
             now = time.monotonic()
             for sample in samples:
                 try:
-                    record = schema.decode(sample.payload.to_bytes(), schema.Telemetry)
+                    record = decoder.decode(sample.payload.to_bytes())
                     if _vehicle_of_key(str(sample.key_expr)) != record.vehicle:
                         raise schema.SchemaError(
                             f"payload vehicle {record.vehicle} on key {sample.key_expr}",
@@ -266,7 +310,7 @@ def serve(config: PredictorConfig, *, stop: threading.Event, session: Any, model
                         log.info("serving vehicle %d (run %d)", record.vehicle, record.run_id)
                     outputs.ensure(record.vehicle)
             try:
-                results = forecast_pending(tracker, model)
+                batch = tracker.forecast(model)
             except (ValueError, RuntimeError) as exc:  # never expected: rows are checked on entry
                 failed_passes += 1
                 if failed_passes == 1:
@@ -274,13 +318,10 @@ def serve(config: PredictorConfig, *, stop: threading.Event, session: Any, model
                         "a forecast pass failed (its samples are skipped; further ones counted): %s", exc
                     )
                 tracker.skip_pending()
-                results = []
-            for result in results:
-                outputs.publish_alert(result, log)
-            for result in results:
-                outputs.publish_forecast(result, log)
-            if results:
-                forecasts += len(results)
+                batch = None
+            if batch is not None:
+                outputs.publish(batch, log)
+                forecasts += len(batch)
                 passes += 1
                 last_pass_s = time.monotonic()
                 first_pass_s = first_pass_s or last_pass_s
@@ -293,13 +334,17 @@ def serve(config: PredictorConfig, *, stop: threading.Event, session: Any, model
                         (forecasts - stats_forecasts) / span, len(tracker.served),
                     )  # fmt: skip
                 stats_since_s, stats_forecasts, stats_passes = now, forecasts, passes
-            for vehicle in tracker.expire(now, config.vehicle_timeout_s):
-                log.info("vehicle %d silent for %g s: dropped", vehicle, config.vehicle_timeout_s)
-                outputs.drop(vehicle)
+            if now - expired_at >= _EXPIRE_EVERY_S:
+                expired_at = now
+                for vehicle in tracker.expire(now, config.vehicle_timeout_s):
+                    log.info("vehicle %d silent for %g s: dropped", vehicle, config.vehicle_timeout_s)
+                    outputs.drop(vehicle)
     finally:
         outputs.close()
         subscriber.undeclare()
         span_s = 0.0 if first_pass_s is None or last_pass_s is None else last_pass_s - first_pass_s
+        if tracker.skipped:
+            log.info("samples skipped behind a backlog %d (their windows were gone)", tracker.skipped)
         log.info(
             "predictor stopped after %.1f s wall; %d forecasts in %d passes over %.3f s; malformed samples "
             "%s; subscriber dropped %d; publish dropped %d; non-finite forecasts %d; failed passes %d",
@@ -336,6 +381,9 @@ def main(config: PredictorConfig, *, stop: threading.Event | None = None) -> int
     except ArtifactError as exc:
         log.error("cannot load the model: %s", exc)
         return 1
+    # the model, torch and zenoh are loaded for good: out of the cyclic collector's way, so that its
+    # full collections (every so many thousand samples' short-lived dicts) do not traverse them
+    gc.freeze()
     with (
         stop_on_signals(stop, exit_deadline_s=EXIT_DEADLINE_S) as stopping,
         zenoh_io.open_session(config.zenoh) as session,
@@ -371,6 +419,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--clear-consecutive", dest="clear_consecutive", type=int, metavar="N", default=sup,
         help="forecasts in a row below --clear before an alert clears (25)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--backlog", dest="backlog_samples", type=int, metavar="N", default=sup,
+        help="when behind, forecast up to N older samples of a vehicle besides its newest (10)",
     )  # fmt: skip
     parser.add_argument(
         "--vehicle-timeout", dest="vehicle_timeout_s", type=float, metavar="S", default=sup,

@@ -226,6 +226,9 @@ def test_config_rejects_bad_thresholds_with_the_key() -> None:
         ConfigError, match=r"key 'vehicle_thresholds\.x': the key must be a vehicle id 1\.\.255"
     ):
         from_mapping(service.PredictorConfig, {"vehicle_thresholds": {"x": {}}}, source="t.toml")
+    with pytest.raises(ConfigError) as info:
+        from_mapping(service.PredictorConfig, {"backlog_samples": -1}, source="t.toml")
+    assert str(info.value) == "t.toml: key 'backlog_samples': must be 0..1000, got -1"
 
 
 # -- the service loop against a fake session: malformed samples ------------------------------------------
@@ -427,12 +430,15 @@ def test_predictor_command_line_builds_its_config() -> None:
             "0.4",
             "--consecutive",
             "5",
+            "--backlog",
+            "3",
             "--set",
             "vehicle_thresholds.2.critical_m=2",
         ]
     )
     config = build_config(service.PredictorConfig, args)
     assert config.vehicles == (1, 2, 5) and config.warning_m == 0.4 and config.consecutive == 5
+    assert config.backlog_samples == 3 and service.PredictorConfig().backlog_samples == 10
     assert config.thresholds_for(2) == Thresholds(0.4, 2.0, 0.2)
     with pytest.raises(SystemExit):
         cli.subcommand_parser("predictor").parse_args(["--vehicles", "1,x"])
