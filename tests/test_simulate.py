@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -194,3 +196,18 @@ def test_realistic_baselines_track_without_limit_cycles(controller: str) -> None
     row = tracking_metrics(result)
     assert all(s["rms_m"] <= 0.015 for s in row["segments"])
     assert row["effort_torque_rms_nm"] < 0.2
+
+
+def test_a_realistic_run_in_a_fresh_process_says_it_loads_the_plants_kernels(tmp_path) -> None:
+    """A first start compiles the plant's kernels for seconds: `quav simulate` says so, as `quav plant` does."""
+    out = tmp_path / "r.npz"
+    run = subprocess.run(
+        [sys.executable, "-m", "quav_sitl.tools.cli", "simulate", "--scenario", "sitl-time-varying",
+         "--duration", "0.2", "--out", str(out)],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    err = run.stderr
+    loading = err.index("loading the plant's kernels (a first start compiles them: several seconds)")
+    ready = err.index("plant's kernels ready in ")
+    assert loading < ready < err.index(f"wrote {out}"), err

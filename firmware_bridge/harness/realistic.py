@@ -6,6 +6,7 @@ over TCP, so this run is bit for bit the SITL flight of the same scenario and se
 
 from __future__ import annotations
 
+import logging
 import time
 from typing import Any
 
@@ -16,6 +17,9 @@ from firmware_bridge.harness.result import RunStatus, SimResult
 from firmware_bridge.lockstep.loopback import drive
 from quav_sitl.contracts.params import Setup, StateSource
 from quav_sitl.lockstep.core import SimulatorCore
+from quav_sitl.physics import backend
+
+log = logging.getLogger("firmware_bridge.harness.realistic")
 
 
 def run_realistic(
@@ -37,7 +41,7 @@ def run_realistic(
 
         setup = replace(setup, scenario=replace(sc, duration_s=duration_s))
         sc = setup.scenario
-    core = SimulatorCore(setup, vehicle_id=1)
+    core = backend.load_kernels_logged(log, lambda: SimulatorCore(setup, vehicle_id=1))
     firmware = FlightSoftware(setup, controller=controller, state_source=state_source, telemetry=False)
     rows: list[tuple[Any, ...]] = []
     sat = {"controller": 0, "allocation": 0, "yaw": 0}

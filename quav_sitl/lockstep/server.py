@@ -159,19 +159,11 @@ def _load_kernels(log: logging.Logger, build: Callable[[], SimulatorCore]) -> Si
     start: several seconds), with a log line before and after: before the plant says it listens."""
     from quav_sitl.physics import backend
 
-    _, kernels = backend.resolve()
-    if kernels is None:
+    if backend.resolve()[1] is None:
         log.info(
             "plant's physics: the pure-Python reference (%s=%s)", backend.ENV, os.environ.get(backend.ENV)
         )
-        return build()
-    log.info("loading the plant's kernels (a first start compiles them: several seconds)")
-    started = time.monotonic()
-    core = build()
-    kernel_stats = (kernels.advance.stats, kernels.sense.stats)
-    how = "compiled" if any(s.cache_misses for s in kernel_stats) else "from numba's cache"
-    log.info("plant's kernels ready in %.2f s (%s)", time.monotonic() - started, how)
-    return core
+    return backend.load_kernels_logged(log, build)
 
 
 def _listen(host: str, port: int) -> socket.socket:

@@ -17,14 +17,17 @@ import functools
 import importlib
 import logging
 import os
+import time
+from collections.abc import Callable
 from types import ModuleType
-from typing import Literal
+from typing import Literal, TypeVar
 
 ENV = "QUAV_PHYSICS"
 Backend = Literal["compiled", "reference"]
 CHOICES = ("auto", "compiled", "reference")
 
 log = logging.getLogger(__name__)
+T = TypeVar("T")
 
 
 @functools.cache
@@ -52,6 +55,22 @@ def resolve(requested: str | None = None) -> tuple[Backend, ModuleType | None]:
             raise RuntimeError(f"{source} 'compiled' needs numba: {reason}")
         return "reference", None
     return "compiled", module
+
+
+def load_kernels_logged(logger: logging.Logger, build: Callable[[], T]) -> T:
+    """``build()`` (which makes a `Plant`: it loads the compiled kernels from numba's cache, or compiles
+    them on a first start, for several seconds) between two log lines, so that a first start is never
+    silent; just ``build()`` once the kernels are loaded in this process, or on the reference path."""
+    _, kernels = resolve()
+    if kernels is None or kernels.advance.signatures:  # the reference, or loaded in this process already
+        return build()
+    logger.info("loading the plant's kernels (a first start compiles them: several seconds)")
+    started = time.monotonic()
+    built = build()
+    stats = (kernels.advance.stats, kernels.sense.stats)
+    how = "compiled" if any(s.cache_misses for s in stats) else "from numba's cache"
+    logger.info("plant's kernels ready in %.2f s (%s)", time.monotonic() - started, how)
+    return built
 
 
 def compiled_available() -> bool:
