@@ -501,8 +501,12 @@ def _cpu_seconds(pid: int) -> float:
 
 
 def _simulate_mid_run(procs: _Procs, out: Path) -> None:
-    """`quav simulate` of 60 s of sim time (several s of CPU), waited on until it is well into the run."""
-    proc = procs.start("simulate", [*QUAV, "simulate", "--scenario", "sitl-time-varying", "--out", str(out)])
+    """`quav simulate` of 600 s of sim time (about 20 s of CPU), waited on until it is well into the run.
+    (The scenario's own 60 s now fly in about 2 s: a run that short could end before the signal.)"""
+    proc = procs.start(
+        "simulate",
+        [*QUAV, "simulate", "--scenario", "sitl-time-varying", "--duration", "600", "--out", str(out)],
+    )
     # no readiness signal exists before the run completes: CPU time past the imports and numba's load
     _wait_until(lambda: proc.poll() is not None or _cpu_seconds(proc.pid) > 2.5, "simulate to be mid-run")
     assert proc.poll() is None, procs.log("simulate")
