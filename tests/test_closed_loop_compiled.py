@@ -208,3 +208,11 @@ def test_a_batch_of_one_is_a_single_flight() -> None:
             arrays = closed_loop.result_arrays(rec[i, : batch.rows_recorded[i]])
             for name, a in single.arrays.items():
                 assert arrays[name].tobytes() == a.tobytes(), name
+
+
+def test_the_layout_names_the_plants_sensor_array_length() -> None:
+    """`closed_loop_layout` imports no numba, so it restates the plant kernel's array length: held here."""
+    from firmware_bridge.harness import closed_loop_layout
+    from quav_sitl.physics import compiled
+
+    assert closed_loop_layout.SENSOR_LEN == compiled._S_LEN

@@ -7,7 +7,7 @@ from __future__ import annotations
 I_STEP, I_GROUND, I_STATUS, I_TICKS, I_SAT, I_INVALID_CMD, I_REC, I_HZ = range(8)
 N_INTS = 8
 DIVERGED = 1
-DIVERGED_POS_M = 1.0e6  # simulate.DIVERGED_POS_M
+DIVERGED_POS_M = 1.0e6  # a run whose position leaves this box diverged (this loop and simulate's)
 # the reference (``trs``): kind, then Spiral's r, ω, centre (3), climb, ψ_d, r·ω, r·ω², r·ω³ or Hover's
 # point (3), ψ_d
 T_KIND, T_SPIRAL, T_HOVER = 0, 0.0, 1.0
@@ -20,4 +20,4 @@ COLUMNS: tuple[tuple[str, int], ...] = (
     ("thrust_saturated", 1), ("armed", 1), ("true_mass_kg", 1), ("true_d_f_n", 3), ("true_d_tau_nm", 3),
 )  # fmt: skip
 R_FULL = sum(n for _, n in COLUMNS)
-SENSOR_LEN = 49  # quav_sitl.physics.compiled._S_LEN: `now` writes its values there
+SENSOR_LEN = 49  # quav_sitl.physics.compiled._S_LEN (`now` writes there); a test holds the two equal

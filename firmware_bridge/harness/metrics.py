@@ -19,6 +19,7 @@ All errors are the Euclidean norm ‖P − P_d‖ (docs/design.md §3 item 15), 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -39,12 +40,17 @@ def _max(x: np.ndarray) -> float:
 
 def segment_bounds(result: SimResult) -> list[tuple[float, float, float]]:
     """(start_s, end_s, mass_kg) of each mass segment within the run."""
-    times = list(result.metadata["mass_times_s"])
-    values = list(result.metadata["mass_values_kg"])
     t_end = float(result.t_s[-1]) if len(result.t_s) else 0.0
+    return schedule_segments(result.metadata["mass_times_s"], result.metadata["mass_values_kg"], t_end)
+
+
+def schedule_segments(
+    times_s: Sequence[float], values_kg: Sequence[float], t_end: float
+) -> list[tuple[float, float, float]]:
+    """(start_s, end_s, mass_kg) of each segment of a mass schedule up to ``t_end``."""
     out = []
-    for k, (t0, m) in enumerate(zip(times, values, strict=True)):
-        t1 = times[k + 1] if k + 1 < len(times) else math.inf
+    for k, (t0, m) in enumerate(zip(times_s, values_kg, strict=True)):
+        t1 = times_s[k + 1] if k + 1 < len(times_s) else math.inf
         if t0 <= t_end:
             out.append((float(t0), float(min(t1, t_end + 1e-9)), float(m)))
     return out

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from firmware_bridge.harness.metrics import _max, _rms
+from firmware_bridge.harness.metrics import _max, _rms, schedule_segments
 
 PERCENTILES = (5.0, 25.0, 50.0, 75.0, 95.0)
 STATS = ("n", "mean", "std", "min", "p05", "p50", "p95", "max")
@@ -31,18 +31,6 @@ class RunMetrics:
     segments: tuple[tuple[float, float, float, float, float], ...]
 
 
-def segment_bounds(
-    times_s: Sequence[float], values_kg: Sequence[float], t_end: float
-) -> list[tuple[float, float, float]]:
-    """`metrics.segment_bounds` on a schedule: (start_s, end_s, mass_kg) of each segment up to ``t_end``."""
-    out = []
-    for k, (t0, m) in enumerate(zip(times_s, values_kg, strict=True)):
-        t1 = times_s[k + 1] if k + 1 < len(times_s) else math.inf
-        if t0 <= t_end:
-            out.append((float(t0), float(min(t1, t_end + 1e-9)), float(m)))
-    return out
-
-
 def run_metrics(
     t_s: np.ndarray,
     err_m: np.ndarray,
@@ -55,7 +43,7 @@ def run_metrics(
     after = t_s >= settle_s
     t_end = float(t_s[-1]) if len(t_s) else 0.0
     segments = []
-    for t0, t1, mass in segment_bounds(times_s, values_kg, t_end):
+    for t0, t1, mass in schedule_segments(times_s, values_kg, t_end):
         mask = (t_s >= t0 + settle_s) & (t_s < t1)
         segments.append((t0, t1, mass, _rms(err_m[mask]), _max(err_m[mask])))
     return RunMetrics(_rms(err_m), _max(err_m), _rms(err_m[after]), _max(err_m[after]), tuple(segments))

@@ -33,6 +33,7 @@ import numpy as np
 from firmware_bridge.control import Controller, ControllerSpecError, VehicleState, make_controller
 from firmware_bridge.control.allocation import Allocator
 from firmware_bridge.control.attitude_model import euler_rates
+from firmware_bridge.harness.closed_loop_layout import DIVERGED_POS_M
 from firmware_bridge.harness.realistic import run_realistic
 from firmware_bridge.harness.result import VECTOR_COLUMNS, RunStatus, SimResult
 from firmware_bridge.trajectories import Trajectory, from_params
@@ -46,7 +47,6 @@ from quav_sitl.tools.process import Interrupted, SignalGuard
 log = logging.getLogger("firmware_bridge.harness.simulate")
 
 MAX_RECORD_HZ = 500
-DIVERGED_POS_M = 1.0e6
 
 
 # ------------------------------------------------------------------------------------- the state
