@@ -31,6 +31,7 @@ from quav_sitl.contracts.params import StateSource, load_setup
 from quav_sitl.contracts.recording import CsvRecordingWriter
 from quav_sitl.lockstep import codec, tick_profile
 from quav_sitl.lockstep.wait import DEFAULT_SPIN_US
+from quav_sitl.physics.backend import how_loaded
 from quav_sitl.tools.options import (
     GCS_INSTANCE_BASE_PORT,
     GCS_PORT,
@@ -240,8 +241,7 @@ def compile_kernels(log: logging.Logger) -> str:
     log.info("loading the controller's kernels (a first start compiles them: a few seconds)")
     started = time.monotonic()
     state = compiled.ensure_compiled()
-    stats = getattr(compiled.dispatcher, "stats", None)
-    how = state if stats is None else "compiled" if stats.cache_misses else "from numba's cache"
+    how = state if compiled.dispatcher is None else how_loaded(compiled.dispatcher, compiled.allocation)
     log.info("controller's kernels ready in %.2f s (%s)", time.monotonic() - started, how)
     return state
 

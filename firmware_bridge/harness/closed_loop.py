@@ -55,6 +55,7 @@ from firmware_bridge.harness.closed_loop_layout import (
 from firmware_bridge.harness.result import RunStatus, SimResult
 from firmware_bridge.trajectories import Hover, Spiral, Trajectory, from_params
 from quav_sitl.contracts.params import FidelityMode, Setup, StateSource
+from quav_sitl.physics.backend import how_loaded
 from quav_sitl.physics.model import build_model, initial_state
 
 log = logging.getLogger("firmware_bridge.harness.closed_loop")
@@ -129,14 +130,6 @@ def _fresh_cache(kernels: Any) -> bool:
     return False
 
 
-def _cached(kernels: Any, kind: int) -> bool:
-    """Whether numba's cache holds the kernel of controller ``kind`` (best effort: numba's index)."""
-    try:
-        return bool(kernels.FLY[kind]._cache._cache_file._load_index())
-    except Exception:
-        return False
-
-
 def ensure_compiled(controller: str) -> None:
     """Compile the closed-loop kernel of ``controller`` (``smc``, ``pid``, ``se3``), or load it from
     numba's cache, once per process (thread-safe); logs a line first, as a first run takes a minute."""
@@ -148,17 +141,16 @@ def ensure_compiled(controller: str) -> None:
         from firmware_bridge.harness import closed_loop_kernels as kern
 
         kind = BUILTIN.index(controller)
-        if _fresh_cache(kern) and _cached(kern, kind):
-            log.info("loading the closed-loop kernel (%s) from numba's cache", controller)
-        else:
-            log.info("compiling the closed-loop kernel (%s) (first run only)", controller)
+        _fresh_cache(kern)
+        log.info("loading the closed-loop kernel (%s) (a first run compiles it: 15-30 s)", controller)
         t0 = time.perf_counter()
         z = np.zeros
         empty = (z((1, 20)), z((1, 64)), z((1, 4)), z((1, 48)), z((1, 64)), z((1, N_REF)))
         ints, rec, sa = z((1, N_INTS), dtype=np.int64), z((1, 1, 1)), z((1, SENSOR_LEN))
         kern.FLY[kind](*empty, ints, rec, sa, True, 1, 0, 0, 1)  # no tick: compiles, changes nothing
         _ready.add(controller)
-        log.info("closed-loop kernel (%s) ready in %.1f s", controller, time.perf_counter() - t0)
+        how = how_loaded(kern.FLY[kind])
+        log.info("closed-loop kernel (%s) ready in %.1f s (%s)", controller, time.perf_counter() - t0, how)
 
 
 def pack_reference(trajectory: Trajectory) -> np.ndarray:

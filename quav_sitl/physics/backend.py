@@ -67,10 +67,17 @@ def load_kernels_logged(logger: logging.Logger, build: Callable[[], T]) -> T:
     logger.info("loading the plant's kernels (a first start compiles them: several seconds)")
     started = time.monotonic()
     built = build()
-    stats = (kernels.advance.stats, kernels.sense.stats)
-    how = "compiled" if any(s.cache_misses for s in stats) else "from numba's cache"
+    how = how_loaded(kernels.advance, kernels.sense)
     logger.info("plant's kernels ready in %.2f s (%s)", time.monotonic() - started, how)
     return built
+
+
+def how_loaded(*dispatchers: object) -> str:
+    """``"compiled"`` if numba compiled any of these dispatchers in this process (its cache had no entry
+    for this CPU and these sources), else ``"from numba's cache"``: said after the fact, from numba's
+    own counts, for the log lines of every process that loads kernels."""
+    compiled = any(getattr(getattr(d, "stats", None), "cache_misses", None) for d in dispatchers)
+    return "compiled" if compiled else "from numba's cache"
 
 
 def compiled_available() -> bool:
