@@ -216,3 +216,19 @@ def test_the_layout_names_the_plants_sensor_array_length() -> None:
     from quav_sitl.physics import compiled
 
     assert closed_loop_layout.SENSOR_LEN == compiled._S_LEN
+
+
+def test_a_paper_run_says_it_loads_its_closed_loop_kernel_and_how(tmp_path) -> None:
+    """A first run compiles for 15-30 s: the log says so first, and afterwards whether it compiled."""
+    out = tmp_path / "r.npz"
+    run = subprocess.run(
+        [sys.executable, "-m", "quav_sitl.tools.cli", "simulate", "--scenario", "paper-time-varying",
+         "--controller", "se3", "--duration", "0.1", "--out", str(out)],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    err = run.stderr
+    loading = err.index("loading the closed-loop kernel (se3) (a first run compiles it: 15-30 s)")
+    ready = err.index("closed-loop kernel (se3) ready in ")
+    assert loading < ready < err.index(f"wrote {out}"), err
+    assert err[ready:].splitlines()[0].endswith(("s (compiled)", "s (from numba's cache)")), err
