@@ -265,25 +265,27 @@ def main(config: ControllerConfig, *, stop: threading.Event | None = None) -> in
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sup = argparse.SUPPRESS
-    parser.add_argument("--scenario", default=sup, help="scenario name or TOML path (sitl-time-varying)")
-    parser.add_argument("--host", default=sup, help="the plant's address (127.0.0.1)")
-    parser.add_argument("--port", type=int, default=sup, help="the plant's TCP port (4560 + instance)")
+    parser.add_argument("--scenario", default=sup, help="scenario name or TOML path")
+    parser.add_argument("--host", default=sup, help="the plant's address")
+    parser.add_argument(
+        "--port", type=int, default=sup, help="the plant's TCP port (default: 4560 + instance)"
+    )
     parser.add_argument(
         "--home", metavar="LAT,LON,ALT", default=sup,
-        help="the scenario's home, as the plant's --home (default: PX4_HOME_LAT/LON/ALT if set, else PX4's "
-        "Zürich, 5 m east per instance); the firmware's origin is the first GPS fix",
+        help="the scenario's home, as the plant's --home; the firmware's origin is the first GPS fix "
+        "(default: PX4_HOME_LAT/LON/ALT if set, else PX4's Zürich, 5 m east per instance)",
     )  # fmt: skip
     parser.add_argument(
         "--anchor", choices=("home", "start"), default=sup,
         help="where the scenario's references are: at its home, or at the start point (for a simulator "
         "whose home is unknown; default: the scenario's reference.anchor, else home)",
     )  # fmt: skip
-    parser.add_argument("--controller", default=sup, help="smc, pid, se3 or package.module:Class (smc)")
+    parser.add_argument("--controller", default=sup, help="smc, pid, se3 or package.module:Class")
     parser.add_argument(
         "--state-source",
         choices=tuple(StateSource),
         default=sup,
-        help="what the controller flies on (estimate)",
+        help="what the controller flies on",
     )
     parser.add_argument(
         "--record", metavar="FILE.csv", default=sup, help="record the telemetry to a CSV file"
@@ -295,7 +297,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--gcs", metavar="URL", action="append", default=sup,
         help="a ground-station endpoint, e.g. udpout:HOST:PORT, udpin:HOST:PORT, tcp:HOST:PORT, "
-        "tcpin:HOST:PORT (repeatable; default udpout:127.0.0.1:14550 and udpout:127.0.0.1:14540+instance)",
+        "tcpin:HOST:PORT (repeatable; default: udpout:127.0.0.1:14550 and udpout:127.0.0.1:14540+instance)",
     )  # fmt: skip
     parser.add_argument(
         "--no-gcs", dest="no_gcs", action="store_true", default=sup, help="no ground-station link"
@@ -310,8 +312,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--spin-us", type=int, metavar="US", default=sup,
-        help=f"poll the plant's socket this many µs before blocking ({DEFAULT_SPIN_US}; 0 = always block; "
-        "skipped while the plant answers slower, as at --speed 1.0)",
+        help="poll the plant's socket this many µs before blocking, 0 to always block; skipped while the "
+        "plant answers slower, as at --speed 1.0",
     )  # fmt: skip
 
 

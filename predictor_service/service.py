@@ -402,35 +402,47 @@ def _vehicle_list(text: str) -> tuple[int, ...]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """`quav predictor`'s own options (the common ones, with ``--duration``/``--max-runtime`` in
+    wall-clock seconds, are added by the dispatcher; each help's default is `PredictorConfig`'s)."""
     sup = argparse.SUPPRESS
     parser.add_argument(
-        "--model", dest="model_dir", metavar="DIR", default=sup, help="model artifact (the packaged default)"
-    )
+        "--model", dest="model_dir", metavar="DIR", default=sup,
+        help="the model artifact's directory (default: the packaged model)",
+    )  # fmt: skip
     parser.add_argument(
-        "--vehicles", type=_vehicle_list, metavar="1,2,5", default=sup, help="serve only these vehicles (all)"
-    )
-    parser.add_argument("--warning", dest="warning_m", type=float, metavar="M", default=sup, help="(0.3 m)")
-    parser.add_argument("--critical", dest="critical_m", type=float, metavar="M", default=sup, help="(1.0 m)")
-    parser.add_argument("--clear", dest="clear_m", type=float, metavar="M", default=sup, help="(0.2 m)")
+        "--vehicles", type=_vehicle_list, metavar="1,2,5", default=sup,
+        help="serve only these vehicle ids (default: every vehicle)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--warning", dest="warning_m", type=float, metavar="M", default=sup,
+        help="raise a warning alert when the forecast's peak tracking error exceeds M metres for "
+        "--consecutive forecasts in a row",
+    )  # fmt: skip
+    parser.add_argument(
+        "--critical", dest="critical_m", type=float, metavar="M", default=sup,
+        help="raise a critical alert when the forecast's peak exceeds M metres for --consecutive "
+        "forecasts in a row",
+    )  # fmt: skip
+    parser.add_argument(
+        "--clear", dest="clear_m", type=float, metavar="M", default=sup,
+        help="clear an alert once the forecast's peak stays below M metres for --clear-consecutive "
+        "forecasts in a row",
+    )  # fmt: skip
     parser.add_argument(
         "--consecutive", type=int, metavar="N", default=sup,
-        help="forecasts in a row above a threshold before alerting (3)",
+        help="forecasts in a row above a threshold before alerting",
     )  # fmt: skip
     parser.add_argument(
         "--clear-consecutive", dest="clear_consecutive", type=int, metavar="N", default=sup,
-        help="forecasts in a row below --clear before an alert clears (25)",
+        help="forecasts in a row below --clear before an alert clears",
     )  # fmt: skip
     parser.add_argument(
         "--backlog", dest="backlog_samples", type=int, metavar="N", default=sup,
-        help="when behind, forecast up to N older samples of a vehicle besides its newest (10)",
+        help="when behind, forecast up to N older samples of a vehicle besides its newest",
     )  # fmt: skip
     parser.add_argument(
         "--vehicle-timeout", dest="vehicle_timeout_s", type=float, metavar="S", default=sup,
-        help="drop a vehicle after S wall-clock seconds without telemetry (5)",
-    )  # fmt: skip
-    parser.add_argument(
-        "--max-runtime", dest="max_runtime_s", type=float, metavar="S", default=sup,
-        help="stop after S wall-clock seconds",
+        help="drop a vehicle after S wall-clock seconds without telemetry",
     )  # fmt: skip
 
 

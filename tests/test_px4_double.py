@@ -39,8 +39,10 @@ CHECKS = {
 
 
 def _plant_cmd(port: int, *args: str) -> list[str]:
-    """`quav plant` (the console script's module) on a loopback port."""
-    return [sys.executable, "-m", "quav_sitl.tools.cli", "plant", "--port", str(port), "--no-truth", *args]
+    """`quav plant` (the console script's module) on a loopback port, at --speed max (the `external`
+    scenario's own default is real time, for a person flying; the double answers as fast as it can)."""
+    return [sys.executable, "-m", "quav_sitl.tools.cli", "plant", "--port", str(port), "--no-truth",
+            "--speed", "max", *args]  # fmt: skip
 
 
 @pytest.fixture

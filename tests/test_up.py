@@ -765,7 +765,7 @@ def test_quav_router_meshes_with_another_but_never_with_itself(
     )
     # without --zenoh-connect a router connects to nobody (a client's default router is not its own)
     alone = cli.subcommand_parser("router").parse_args(["--zenoh-listen", "tcp/127.0.0.1:17030"])
-    assert build_config(router._RouterOptions, alone).connect == ()
+    assert build_config(router.RouterOptions, alone).connect == ()
     assert cli.main(["router", "--zenoh-connect", "tcp/127.0.0.1:7447"]) == 2
     assert capsys.readouterr().err == (
         "quav router: error: router connect endpoint 'tcp/127.0.0.1:7447' is one of its own listen endpoints "

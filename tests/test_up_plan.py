@@ -69,7 +69,7 @@ def test_the_default_stack() -> None:
         "udpout:127.0.0.1:14540",
     ]
     assert _values(specs["controller-1"].argv, "--state-source") == ["estimate"]
-    assert _values(specs["plant-1"].argv, "--speed") == ["max"]
+    assert _values(specs["plant-1"].argv, "--speed") == ["auto"]  # each plant resolves it from the scenario
     assert "--duration" not in specs["plant-1"].argv
     predictor = specs["predictor"]
     assert predictor.argv == (
@@ -176,3 +176,37 @@ def test_the_status_table_names_the_mesh_and_what_the_predictor_forecasts() -> N
         "  forecasts:      every vehicle on the zenoh network (quav/{v}/forecast, quav/{v}/alerts)" in every
     )
     assert not any(line.lstrip().startswith("forecasts:") for line in table(["--no-predictor"]))
+
+
+REAL_TIME = (
+    "1.0 (real time: scenario interactive waits on the ground for a ground station or an external firmware "
+    "to fly it; --speed max to run flat out)"
+)
+
+
+@pytest.mark.parametrize(
+    ("argv", "line"),
+    [
+        (["--scenario", "interactive"], REAL_TIME),
+        (["--scenario", "hover"], "max (as fast as the controller answers: scenario hover flies itself, a "
+                                  "batch run; --speed 1.0 for real time)"),
+        (["--scenario", "interactive", "--speed", "max"], "max (as fast as the controller answers, as given)"),
+        (["--speed", "0.5"], "0.5 (0.5x real time, as given)"),
+    ],
+)  # fmt: skip
+def test_the_status_table_says_which_speed_the_plants_run_at_and_why(argv: list[str], line: str) -> None:
+    config = build_config(up.UpConfig, cli.subcommand_parser("up").parse_args(argv))
+    table = up.status_table(config, [], speed=config.pacing()).splitlines()
+    assert f"  speed:          {line}" in table
+    # and each plant resolves the same from the same scenario: --speed goes to it as given
+    plant = next(s for s in plan(config) if s.kind == "plant")
+    assert _values(plant.argv, "--speed") == [str(config.speed)]
+
+
+def test_an_unknown_scenario_is_a_config_error_before_any_child_starts() -> None:
+    from quav_sitl.contracts.config import ConfigError
+
+    config = build_config(up.UpConfig, cli.subcommand_parser("up").parse_args(["--scenario", "hoover"]))
+    with pytest.raises(ConfigError) as info:
+        up.main(config)
+    assert str(info.value).startswith("unknown scenario 'hoover' (shipped: alert-ramp, external, hover,")

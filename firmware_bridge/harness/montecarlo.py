@@ -321,27 +321,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     sup = argparse.SUPPRESS
     parser.add_argument(
         "--scenario", default=sup,
-        help="a paper-mode scenario name or path (paper-time-varying); realistic scenarios are refused: "
-        "they fly through the MAVLink loopback, one at a time (quav dataset)",
+        help="a paper-mode scenario name or path; realistic scenarios are refused: they fly through the "
+        "MAVLink loopback, one at a time, as quav dataset flies them",
     )  # fmt: skip
-    parser.add_argument(
-        "--controller", choices=BUILTIN, default=sup, help="the controller of every run (smc)"
-    )
-    parser.add_argument("--runs", type=int, metavar="N", default=sup, help="how many runs (100)")
+    parser.add_argument("--controller", choices=BUILTIN, default=sup, help="the controller of every run")
+    parser.add_argument("--runs", type=int, metavar="N", default=sup, help="how many runs")
     parser.add_argument(
         "--vary", type=_comma_list, metavar="KEY,KEY", default=sup,
-        help="what to randomise, a comma list (disturbance.phase,mass.values_kg): "
+        help="what to randomise, a comma list: "
         + describe().replace("%", "%%"),  # argparse formats help with %
     )  # fmt: skip
-    parser.add_argument("--seed", type=int, metavar="S", default=sup, help="seed of the draws (0)")
+    parser.add_argument("--seed", type=int, metavar="S", default=sup, help="seed of the draws")
     parser.add_argument("--out", metavar="FILE.npz", default=sup, help="the results; FILE.png beside it")
-    parser.add_argument("--batch", type=int, metavar="B", default=sup, help="vehicles per kernel batch (256)")
+    parser.add_argument("--batch", type=int, metavar="B", default=sup, help="vehicles per kernel batch")
     parser.add_argument(
         "--threads",
         type=int,
         metavar="T",
         default=sup,
-        help="threads flying a batch (0: one per core, the default)",
+        help="threads flying a batch (default: 0, one per core)",
     )
     parser.add_argument("--no-plot", dest="plot", action="store_false", default=sup, help="no PNG")
     parser.add_argument("--force", action="store_true", default=sup, help="replace an existing --out file")

@@ -324,14 +324,17 @@ def _report_and_save(config: SimulateConfig, result: SimResult) -> int:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """``quav simulate`` options (the CLI adds the common ones). Defaults live in `SimulateConfig`."""
     sup = argparse.SUPPRESS
-    parser.add_argument("--scenario", default=sup, help="scenario name or path (paper-time-varying)")
-    parser.add_argument("--controller", default=sup, help="smc, pid, se3 or package.module:Class (smc)")
+    parser.add_argument("--scenario", default=sup, help="scenario name or path")
+    parser.add_argument("--controller", default=sup, help="smc, pid, se3 or package.module:Class")
     parser.add_argument(
         "--state-source", choices=[s.value for s in StateSource], default=sup,
-        help="realistic mode: what the controller flies on (estimate); paper mode hands over the exact state",
+        help="realistic mode: what the controller flies on; paper mode hands over the exact state",
     )  # fmt: skip
     parser.add_argument("--out", default=sup, help="write the run to FILE.npz or FILE.csv")
-    parser.add_argument("--record-every", type=int, default=sup, help="record every N-th control tick")
+    parser.add_argument(
+        "--record-every", type=int, metavar="N", default=sup,
+        help="record every N-th control tick (default: every tick, or fewer to stay at or below 500 Hz)",
+    )  # fmt: skip
 
 
 def run(args: argparse.Namespace) -> int:

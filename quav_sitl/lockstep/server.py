@@ -31,7 +31,9 @@ from quav_sitl.lockstep.core import SimulatorCore
 from quav_sitl.lockstep.wait import DEFAULT_SPIN_US, SpinReceiver
 from quav_sitl.tools.options import (
     build_config,
+    check_speed,
     checked_home_option,
+    pacing,
     plant_home,
     plant_port,
     speed_argument,
@@ -52,7 +54,9 @@ class PlantConfig:
     # "LAT,LON,ALT" (degrees, degrees, m AMSL); default: PX4_HOME_LAT/LON/ALT (`quav plant` only), else
     # Zürich moved 5 m·i east for instance i (`home_for_instance`). A given home is used as is.
     home: str | None = None
-    speed: float | str = "max"  # "max", or the ratio of sim time to wall time (1.0 = real time)
+    # "auto" (real time for a scenario that does not autostart, else max: `options.pacing`), "max", or
+    # the ratio of sim time to wall time (1.0 = real time)
+    speed: float | str = "auto"
     duration_s: float | None = None  # default: the scenario's
     repeat: int = 1  # runs to fly before exiting; 0 = forever
     seed: int | None = None  # default: the scenario's
@@ -66,10 +70,7 @@ class PlantConfig:
     scenario_overrides: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        if isinstance(self.speed, str) and self.speed != "max":
-            raise InvalidValue("speed", f"must be 'max' or a number > 0, got {self.speed!r}")
-        if not isinstance(self.speed, str) and not self.speed > 0:
-            raise InvalidValue("speed", f"must be 'max' or a number > 0, got {self.speed!r}")
+        check_speed(self.speed)
         if self.repeat < 0:
             raise InvalidValue("repeat", f"must be >= 0, got {self.repeat}")
         if self.instance < 0:
@@ -197,12 +198,14 @@ def serve(config: PlantConfig, *, stop: threading.Event, session: Any = None) ->
         return 1
     sink = _TruthSink(core, config, session)
     prof = core.profile = tick_profile.from_environment(os.environ)
+    paced = pacing(config.speed, scenario=setup.scenario.name, autostart=setup.scenario.autostart)
+    log.info("%s", paced)  # which speed and why, before the readiness line
     log.info(
         "plant listening on tcp %s:%d (vehicle %d, scenario %s, run %d, home %.7f, %.7f, %.2f m)",
         config.host, config.tcp_port, config.vehicle_id, setup.scenario.name, core.run_id,
         home.lat_deg, home.lon_deg, home.alt_m,
     )  # fmt: skip
-    speed = None if config.speed == "max" else float(config.speed)
+    speed = paced.ratio
     # the hold runs at real time, or slower under --speed: one held tick per period of wall time
     hold_period_s = core.tick_us / 1e6 / min(1.0, speed if speed is not None else 1.0)
     next_hold = 0.0
@@ -378,9 +381,9 @@ def main(config: PlantConfig, *, stop: threading.Event | None = None) -> int:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sup = argparse.SUPPRESS
-    parser.add_argument("--scenario", default=sup, help="scenario name or TOML path (sitl-time-varying)")
-    parser.add_argument("--host", default=sup, help="address to listen on (127.0.0.1)")
-    parser.add_argument("--port", type=int, default=sup, help="TCP port (4560 + instance)")
+    parser.add_argument("--scenario", default=sup, help="scenario name or TOML path")
+    parser.add_argument("--host", default=sup, help="address to listen on")
+    parser.add_argument("--port", type=int, default=sup, help="TCP port (default: 4560 + instance)")
     parser.add_argument(
         "--home",
         metavar="LAT,LON,ALT",
@@ -392,15 +395,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--speed",
         default=sup,
         type=speed_argument,
-        help="'max' (as fast as the controller answers) or a sim/wall ratio, e.g. 1.0 for real time (max)",
+        help="'auto' (real time for a scenario that waits on the ground for a ground station or an external "
+        "firmware, interactive and external; else max), 'max' (as fast as the controller answers) or a "
+        "sim/wall ratio, e.g. 1.0 for real time",
     )
-    parser.add_argument("--repeat", type=int, default=sup, help="runs to fly before exiting (1; 0 = forever)")
+    parser.add_argument("--repeat", type=int, default=sup, help="runs to fly before exiting, 0 for ever")
     parser.add_argument(
         "--spin-us", type=int, metavar="US", default=sup,
-        help=f"at --speed max, poll the controller's socket this many µs before blocking ({DEFAULT_SPIN_US}; "
-        "0 = always block): faster lockstep for one CPU's worth of polling",
+        help="at --speed max, poll the controller's socket this many µs before blocking, 0 to always "
+        "block: faster lockstep for one CPU's worth of polling",
     )  # fmt: skip
-    parser.add_argument("--seed", type=int, default=sup, help="override the scenario's seed")
+    parser.add_argument("--seed", type=int, default=sup, help="the run's seed (default: the scenario's)")
     parser.add_argument("--record", metavar="FILE.csv", default=sup, help="record the truth to a CSV file")
     parser.add_argument(
         "--no-truth",

@@ -6,7 +6,8 @@ flushed at once. A payload that is not a valid record of its key's schema (`quav
 alert on
 ``alerts``, a forecast on ``forecast``, for the key's vehicle) is skipped, counted by kind, and the first
 of each kind is logged to stderr; the counts are logged at exit. It exits 0 on
-SIGINT/SIGTERM, after ``--max-messages N`` lines, or when nothing arrived for ``--idle-timeout S``.
+SIGINT/SIGTERM, after ``--max-messages N`` lines, when nothing arrived for ``--idle-timeout S``, or
+after ``--duration S`` wall-clock seconds (``max_runtime_s``).
 zenoh itself writes nothing to stdout unless RUST_LOG is set.
 """
 
@@ -141,8 +142,12 @@ def main(config: AlertsConfig, *, stop: threading.Event | None = None, out: Text
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """`quav alerts`' own options (the common ones, with ``--duration``/``--max-runtime`` in wall-clock
+    seconds, are added by the dispatcher)."""
     sup = argparse.SUPPRESS
-    parser.add_argument("--vehicle", type=int, metavar="V", default=sup, help="only vehicle V (all)")
+    parser.add_argument(
+        "--vehicle", type=int, metavar="V", default=sup, help="only vehicle V (default: every vehicle)"
+    )
     parser.add_argument(
         "--forecasts", action="store_true", default=sup, help="also print quav/*/forecast messages"
     )
@@ -150,10 +155,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--idle-timeout", dest="idle_timeout_s", type=float, metavar="S", default=sup,
         help="stop when nothing has arrived for S wall-clock seconds",
-    )  # fmt: skip
-    parser.add_argument(
-        "--max-runtime", dest="max_runtime_s", type=float, metavar="S", default=sup,
-        help="stop after S wall-clock seconds",
     )  # fmt: skip
 
 

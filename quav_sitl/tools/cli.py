@@ -17,11 +17,12 @@ import os
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
+from types import ModuleType
 from typing import Literal
 
 from quav_sitl import __version__
 from quav_sitl.contracts.config import ConfigError
-from quav_sitl.tools.options import add_common_arguments
+from quav_sitl.tools.options import DurationKind, add_common_arguments, document_options
 
 
 @dataclass(frozen=True)
@@ -30,9 +31,14 @@ class Subcommand:
     summary: str
     description: str
     module: str  # the implementing module
-    instance: bool = True  # which common options apply
-    duration: bool = True
-    zenoh: bool | Literal["listen"] = True
+    # which common options apply (`add_common_arguments`): --instance; what --duration means (sim time of
+    # the scenario it flies, sim time it records, wall time for a process without sim time) or none
+    instance: bool = True
+    duration: DurationKind | Literal[False] = "scenario"
+    zenoh: bool | Literal["listen", "client"] = True
+    # the module's config dataclass (what `run` builds with `build_config`): every option's help ends with
+    # its default and config key from it (`document_options`); None: the help is the module's alone
+    config: str | None = None
 
 
 SUBCOMMANDS: tuple[Subcommand, ...] = (
@@ -42,6 +48,8 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         "Start `quav router`, a plant and a controller per vehicle and one predictor as processes, wait "
         "until each is ready, print the ground-station URLs, and stop them all on Ctrl-C.",
         "quav_sitl.tools.up",
+        zenoh="client",
+        config="UpConfig",
     ),
     Subcommand(
         "router",
@@ -50,8 +58,9 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         "tcp/127.0.0.1:7447 unless --zenoh-listen says otherwise. Ctrl-C stops it (exit 0).",
         "quav_sitl.tools.router",
         instance=False,
-        duration=False,
+        duration="wall",
         zenoh="listen",
+        config="RouterOptions",
     ),
     Subcommand(
         "plant",
@@ -60,6 +69,7 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         "sending HIL_SENSOR, HIL_GPS and HIL_STATE_QUATERNION, stepping in lockstep on "
         "HIL_ACTUATOR_CONTROLS. Truth is published on quav/{v}/truth.",
         "quav_sitl.lockstep.server",
+        config="PlantConfig",
     ),
     Subcommand(
         "controller",
@@ -67,6 +77,7 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         "Connect to the plant on 4560+i as PX4 does, estimate the state, run the controller on every "
         "HIL_SENSOR, talk MAVLink to ground stations on UDP 14550 and 14540+i, publish telemetry.",
         "firmware_bridge.controller",
+        config="ControllerConfig",
     ),
     Subcommand(
         "predictor",
@@ -75,7 +86,8 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         "quav/{v}/forecast and quav/{v}/alerts.",
         "predictor_service.service",
         instance=False,
-        duration=False,
+        duration="wall",
+        config="PredictorConfig",
     ),
     Subcommand(
         "simulate",
@@ -85,6 +97,7 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         "MAVLink encoding as SITL.",
         "firmware_bridge.harness.simulate",
         zenoh=False,
+        config="SimulateConfig",
     ),
     Subcommand(
         "paper",
@@ -109,6 +122,7 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         "firmware_bridge.harness.montecarlo",
         instance=False,
         zenoh=False,
+        config="MonteCarloConfig",
     ),
     Subcommand(
         "record",
@@ -117,6 +131,8 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         "flushed as it goes (readable after a crash up to the last flush).",
         "quav_sitl.tools.recorder",
         instance=False,
+        duration="sim",
+        config="RecordConfig",
     ),
     Subcommand(
         "train",
@@ -134,7 +150,8 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         "Subscribe to quav/*/alerts (optionally quav/*/forecast) and print one JSON object per line.",
         "quav_sitl.tools.alerts",
         instance=False,
-        duration=False,
+        duration="wall",
+        config="AlertsConfig",
     ),
 )
 
@@ -163,12 +180,56 @@ def _sub_parser(command: Subcommand) -> argparse.ArgumentParser:
     return parser
 
 
+def _full_parser(command: Subcommand) -> tuple[argparse.ArgumentParser, ModuleType]:
+    """``quav NAME``'s parser (common options and its own, documented from its config) and its module."""
+    parser = _sub_parser(command)
+    module = importlib.import_module(command.module)
+    module.add_arguments(parser)
+    if command.config is not None:
+        document_options(parser, getattr(module, command.config))
+    return parser, module
+
+
 def subcommand_parser(name: str) -> argparse.ArgumentParser:
     """The full parser of ``quav NAME`` (common options and the subcommand's own), as `main` uses it."""
     command = next(c for c in SUBCOMMANDS if c.name == name)
-    parser = _sub_parser(command)
-    importlib.import_module(command.module).add_arguments(parser)
-    return parser
+    return _full_parser(command)[0]
+
+
+def config_class(name: str) -> type | None:
+    """The config dataclass ``quav NAME`` builds (None for a subcommand that names none)."""
+    command = next(c for c in SUBCOMMANDS if c.name == name)
+    if command.config is None:
+        return None
+    return getattr(importlib.import_module(command.module), command.config)  # type: ignore[no-any-return]
+
+
+_ZENOH_OPTIONS = ("--zenoh-mode", "--zenoh-connect", "--zenoh-listen", "--zenoh-config")
+
+
+def common_options_table() -> str:
+    """The README's table of which subcommand takes which of the common options that only some take
+    (``--instance``, ``--duration`` and in what time, the zenoh options), from the parsers themselves."""
+    lines = [
+        "| command | `--instance i` | `--duration SECONDS` | zenoh options |",
+        "|---|---|---|---|",
+    ]
+    for command in SUBCOMMANDS:
+        parser = subcommand_parser(command.name)
+        actions = {s: a for a in parser._actions for s in a.option_strings}  # no public list in argparse
+        instance = "yes" if "--instance" in actions else "—"
+        duration = actions.get("--duration")
+        if duration is None:
+            time = "—"
+        else:
+            time = "wall time (`max_runtime_s`)" if duration.dest == "max_runtime_s" else "sim time"
+        zenoh = []
+        for flag in _ZENOH_OPTIONS:
+            if flag in actions:
+                mesh = flag == "--zenoh-connect" and actions[flag].dest != "zenoh_connect"
+                zenoh.append(f"`{flag}`" + (" (routers to mesh with)" if mesh else ""))
+        lines.append(f"| `quav {command.name}` | {instance} | {time} | {', '.join(zenoh) or '—'} |")
+    return "\n".join(lines) + "\n"
 
 
 def main(argv: Sequence[str] | None = None, *, process: bool | None = None) -> int:
@@ -206,9 +267,7 @@ def _main(argv: Sequence[str] | None) -> int:
     if command is None:
         top.parse_args(argv[:1])  # prints "invalid choice" and exits 2
         return 2
-    parser = _sub_parser(command)
-    module = importlib.import_module(command.module)
-    module.add_arguments(parser)
+    parser, module = _full_parser(command)
     args = parser.parse_args(argv[1:])
     try:
         return int(module.run(args))

@@ -14,6 +14,7 @@ import argparse
 import dataclasses
 import math
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal, TypeVar
 
@@ -175,34 +176,104 @@ def _positive_float(text: str) -> float:
     return value
 
 
+SPEEDS = ("auto", "max")  # the named speeds; anything else is a sim/wall ratio
+
+
 def speed_argument(text: str) -> float | str:
-    """``--speed``: ``max`` (as fast as the lockstep goes) or a sim/wall ratio > 0 (1.0 = real time)."""
-    if text == "max":
+    """``--speed``: ``auto`` (from the scenario: `pacing`), ``max`` (as fast as the lockstep goes) or a
+    sim/wall ratio > 0 (1.0 = real time)."""
+    if text in SPEEDS:
         return text
     try:
         value = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected 'max' or a number, got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"expected 'auto', 'max' or a number, got {text!r}") from None
     if not value > 0 or value == float("inf"):
         raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
     return value
+
+
+def check_speed(speed: float | str) -> None:
+    """A config's ``speed`` (``auto``, ``max`` or a finite ratio > 0), or InvalidValue("speed", reason)."""
+    if isinstance(speed, str):
+        ok = speed in SPEEDS
+    else:
+        ok = not isinstance(speed, bool) and speed > 0 and math.isfinite(speed)
+    if not ok:
+        raise InvalidValue("speed", f"must be 'auto', 'max' or a finite number > 0, got {speed!r}")
+
+
+@dataclass(frozen=True)
+class Pacing:
+    """How fast a plant runs, and why: ``ratio`` of sim time to wall time, None for as fast as the
+    controller answers. ``str()`` is the line a process logs at startup."""
+
+    ratio: float | None
+    why: str
+
+    def __str__(self) -> str:
+        return f"speed {'max' if self.ratio is None else repr(self.ratio)} ({self.why})"
+
+
+def pacing(speed: float | str, *, scenario: str, autostart: bool) -> Pacing:
+    """What ``--speed`` means for a plant flying ``scenario``. ``auto`` (the default): real time for a
+    scenario that does not autostart (``interactive``, ``external``: it waits on the ground for a ground
+    station or an external firmware to fly it, docs/design.md §5), ``max`` for every other (a batch run)."""
+    check_speed(speed)
+    if speed == "auto":
+        if not autostart:
+            why = (
+                f"real time: scenario {scenario} waits on the ground for a ground station or an external "
+                "firmware to fly it; --speed max to run flat out"
+            )
+            return Pacing(1.0, why)
+        why = (
+            f"as fast as the controller answers: scenario {scenario} flies itself, a batch run; "
+            "--speed 1.0 for real time"
+        )
+        return Pacing(None, why)
+    if speed == "max":
+        return Pacing(None, "as fast as the controller answers, as given")
+    ratio = float(speed)
+    return Pacing(ratio, "real time, as given" if ratio == 1.0 else f"{ratio:g}x real time, as given")
+
+
+DurationKind = Literal["scenario", "sim", "wall"]
+
+# What ``--duration SECONDS`` means, by the kind of process (`add_common_arguments`): a process that flies
+# a scenario flies that much sim time (default: the scenario's ``duration_s``); one that records sim
+# time stops once it reaches it; one that has no sim time (the router, the predictor, `quav alerts`)
+# runs that many wall-clock seconds (its ``max_runtime_s``; also ``--max-runtime``).
+_DURATION_HELP: dict[str, str] = {
+    "scenario": "fly this many seconds of sim time (default: the scenario's duration_s)",
+    "sim": "stop once sim time reaches this many seconds (default: run until stopped)",
+    "wall": "stop after this many wall-clock seconds: this process has no sim time (default: run until "
+    "stopped)",
+}
 
 
 def add_common_arguments(
     parser: argparse.ArgumentParser,
     *,
     instance: bool = True,
-    duration: bool = True,
-    zenoh: bool | Literal["listen"] = True,
+    duration: DurationKind | Literal[False] = "scenario",
+    zenoh: bool | Literal["listen", "client"] = True,
 ) -> None:
-    """Add the shared options. Defaults are suppressed so that only flags the user gave are seen.
+    """Add the shared options. Defaults are suppressed so that only flags the user gave are seen (each
+    option's default is its config's, stated in its help by `document_options`).
 
-    ``zenoh="listen"`` offers only ``--zenoh-listen`` and ``--zenoh-config`` (for the router).
+    ``duration`` says what ``--duration`` means (`_DURATION_HELP`), False: no ``--duration``.
+    ``zenoh="listen"`` offers only ``--zenoh-listen`` and ``--zenoh-config`` (for the router);
+    ``zenoh="client"`` all but ``--zenoh-mode`` (`quav up`: its sessions and children join as clients).
     """
     group = parser.add_argument_group("common options")
     sup = argparse.SUPPRESS
     group.add_argument(
-        "--config", metavar="FILE.toml", default=None, help="read options from a TOML file (keys as below)"
+        "--config",
+        metavar="FILE.toml",
+        default=None,
+        help="read options from a TOML file: its keys are the config keys each option's help names, "
+        "the zenoh ones in a [zenoh] table",
     )
     group.add_argument(
         "--set",
@@ -210,7 +281,7 @@ def add_common_arguments(
         metavar="KEY=VALUE",
         action="append",
         default=[],
-        help="override one option or scenario key, e.g. --set duration_s=10 (repeatable; TOML values)",
+        help="override one config key or scenario key, e.g. --set duration_s=10 (repeatable; TOML values)",
     )
     if instance:
         group.add_argument(
@@ -218,27 +289,29 @@ def add_common_arguments(
             type=_non_negative_int,
             metavar="I",
             default=sup,
-            help="vehicle instance i (vehicle id and MAVLink sysid i+1, plant port 4560+i); default 0",
+            help="vehicle instance i: vehicle id and MAVLink sysid i+1, plant port 4560+i",
         )
     if duration:
+        names = ("--duration", "--max-runtime") if duration == "wall" else ("--duration",)
         group.add_argument(
-            "--duration",
-            dest="duration_s",
+            *names,
+            dest="max_runtime_s" if duration == "wall" else "duration_s",
             type=_positive_float,
             metavar="SECONDS",
             default=sup,
-            help="stop after this many seconds of sim time",
+            help=_DURATION_HELP[duration],
         )
     if zenoh is True:
         group.add_argument(
-            "--zenoh-mode", choices=("client", "peer", "router"), default=sup, help="zenoh mode (client)"
+            "--zenoh-mode", choices=("client", "peer", "router"), default=sup, help="zenoh mode"
         )
+    if zenoh is True or zenoh == "client":
         group.add_argument(
             "--zenoh-connect",
             metavar="ENDPOINT",
             action="append",
             default=sup,
-            help="zenoh endpoint to connect to (repeatable; default tcp/127.0.0.1:7447)",
+            help="zenoh endpoint to connect to (repeatable)",
         )
     if zenoh:
         group.add_argument(
@@ -251,7 +324,7 @@ def add_common_arguments(
         group.add_argument(
             "--zenoh-config", metavar="FILE.json5", default=sup, help="a zenoh config file, applied first"
         )
-    group.add_argument("--log-level", choices=LOG_LEVELS, default=sup, help="logging level (INFO)")
+    group.add_argument("--log-level", choices=LOG_LEVELS, default=sup, help="logging level")
 
 
 _ZENOH_FLAGS = {
@@ -260,19 +333,135 @@ _ZENOH_FLAGS = {
     "zenoh_listen": "listen",
     "zenoh_config": "config_file",
 }
+_NOT_CONFIG_KEYS = ("config", "overrides", "command")  # parsed options that are not config keys
+
+
+def config_key(dest: str) -> str:
+    """The config key (dotted: a ``[zenoh]`` table's key is ``zenoh.KEY``) an option's ``dest`` sets, as
+    `explicit_options` and `build_config` set it and as ``--config`` and ``--set`` take it."""
+    return f"zenoh.{_ZENOH_FLAGS[dest]}" if dest in _ZENOH_FLAGS else dest
 
 
 def explicit_options(args: argparse.Namespace) -> dict[str, Any]:
     """The options the user gave on the command line, as a TOML-like table (zenoh flags nested)."""
     data: dict[str, Any] = {}
     for name, value in vars(args).items():
-        if name in ("config", "overrides", "command"):
+        if name in _NOT_CONFIG_KEYS:
             continue
-        if name in _ZENOH_FLAGS:
-            data.setdefault("zenoh", {})[_ZENOH_FLAGS[name]] = value
-        else:
-            data[name] = value
+        node = data
+        *tables, last = config_key(name).split(".")
+        for table in tables:
+            node = node.setdefault(table, {})
+        node[last] = value
     return data
+
+
+def config_default(cls: type, key: str) -> Any:
+    """The default of the dotted config ``key`` of the config dataclass ``cls`` (inside a table, the value
+    its default, built by its factory, holds); KeyError if ``cls`` has no such key."""
+    value: Any = None
+    owner: Any = cls
+    for part in key.split("."):
+        if not dataclasses.is_dataclass(owner):
+            raise KeyError(key)
+        fields = {f.name: f for f in dataclasses.fields(owner) if f.init}
+        if part not in fields:
+            raise KeyError(key)
+        field = fields[part]
+        if not isinstance(owner, type):  # inside a table whose default is an instance: its own value
+            value = getattr(owner, part)
+        elif field.default is not dataclasses.MISSING:
+            value = field.default
+        elif field.default_factory is not dataclasses.MISSING:
+            value = field.default_factory()
+        else:
+            raise KeyError(key)  # a required key: every process option has a default
+        owner = value if dataclasses.is_dataclass(value) else type(value)
+    return value
+
+
+# units of a key's suffix, for the default a help states ("units stay in key names": duration_s)
+_UNITS = (("_hz", "Hz"), ("_us", "µs"), ("_kg", "kg"), ("_mps", "m/s"), ("_m", "m"), ("_s", "s"))
+
+
+def render_default(value: Any, key: str) -> str | None:
+    """A config default as an option's help states it (``0.3 m`` for ``warning_m``), or None when it
+    is no value to state (None, empty: the help says what that means)."""
+    if (
+        value is None
+        or value == ""
+        or value == ()
+        or isinstance(value, dict)
+        or dataclasses.is_dataclass(value)
+    ):
+        return None
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, tuple):
+        return ",".join(str(v) for v in value)
+    text = repr(value) if isinstance(value, float) else str(value)
+    if isinstance(value, int | float):
+        unit = next((u for suffix, u in _UNITS if key.endswith(suffix)), None)
+        if unit is not None:
+            return f"{text} {unit}"
+    return text
+
+
+def final_group(text: str) -> int | None:
+    """Where the parenthesised group that ends ``text`` starts (None if ``text`` ends in none)."""
+    if not text.endswith(")"):
+        return None
+    depth = 0
+    for k in range(len(text) - 1, -1, -1):
+        depth += {")": 1, "(": -1}.get(text[k], 0)
+        if depth == 0:
+            return k
+    return None
+
+
+def help_with_key(text: str, *, key: str, default: Any, sets: Any = None) -> str:
+    """An option's help ending with its default and the config key it sets, in a final parenthesised
+    group (a help's own final ``(repeatable ...)`` or ``(default: ...)`` group takes them): ``... (repeatable;
+    default: tcp/127.0.0.1:7447; config key: zenoh.connect)``. A help that states its own ``default:``
+    there (a default that is no plain value: ``4560 + instance``) keeps it; a flag (``sets``: the value
+    it stores) names the value: ``(config key: publish_truth = false)``."""
+    text = text.rstrip()
+    start = final_group(text)
+    group = "" if start is None else text[start:]
+    if not group.startswith("(repeatable") and "default:" not in group:
+        group = ""  # a remark of its own, not the option's notes: the notes follow in a group of theirs
+    if sets is not None:
+        note = f"config key: {key} = {render_default(sets, '')}"
+    elif "default:" in group or (stated := render_default(default, key)) is None:
+        note = f"config key: {key}"
+    else:
+        note = f"default: {stated}; config key: {key}"
+    return f"{text[:-1]}; {note})" if group else f"{text} ({note})"
+
+
+def set_help(parser: argparse.ArgumentParser, dest: str, text: str) -> None:
+    """Reword the help of ``parser``'s option ``dest`` (a common option that means more in one process)."""
+    for action in parser._actions:  # argparse has no public list of its actions
+        if action.dest == dest:
+            action.help = text
+            return
+    raise ValueError(f"no option sets {dest!r}")
+
+
+def document_options(parser: argparse.ArgumentParser, cls: type) -> None:
+    """End every option's help with its default and the config key it sets (`help_with_key`), from the
+    config dataclass ``cls`` that `build_config` builds (one place: the key is `config_key`, the same
+    mapping `explicit_options` uses). An option whose key ``cls`` lacks is a ValueError."""
+    for action in parser._actions:  # argparse has no public list of its actions
+        if not action.option_strings or action.dest in (*_NOT_CONFIG_KEYS, "help") or action.help is None:
+            continue
+        key = config_key(action.dest)
+        try:
+            default = config_default(cls, key)
+        except KeyError:
+            raise ValueError(f"{action.option_strings[0]} sets {key!r}, which {cls.__name__} lacks") from None
+        sets = action.const if action.nargs == 0 else None
+        action.help = help_with_key(action.help, key=key, default=default, sets=sets)
 
 
 def build_config(cls: type[T], args: argparse.Namespace) -> T:

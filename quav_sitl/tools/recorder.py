@@ -454,7 +454,7 @@ def main(config: RecordConfig, *, stop: Any = None) -> int:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sup = argparse.SUPPRESS
     parser.add_argument(
-        "--out-dir", dest="out_dir", metavar="DIR", default=sup, help="where to write (recordings)"
+        "--out-dir", dest="out_dir", metavar="DIR", default=sup, help="where to write the recordings"
     )
     parser.add_argument(
         "--vehicle",
@@ -463,7 +463,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=int,
         action="append",
         default=sup,
-        help="record only this vehicle id (repeatable; default: all)",
+        help="record only this vehicle id (repeatable; default: every vehicle)",
     )
     parser.add_argument("--max-samples", type=int, metavar="N", default=sup, help="stop after N samples")
     parser.add_argument(

@@ -29,7 +29,7 @@ from quav_sitl.tools.options import build_config
 from quav_sitl.tools.process import EXIT_DEADLINE_S, setup_logging, stop_on_signals
 from quav_sitl.tools.zenoh_io import ZenohOptions, describe_zenoh_error, open_session
 
-__all__ = ["RouterConfig", "add_arguments", "listen_endpoints_named", "main", "run"]
+__all__ = ["RouterConfig", "RouterOptions", "add_arguments", "listen_endpoints_named", "main", "run"]
 
 _log = logging.getLogger("quav_sitl.tools.router")  # also under python -m
 
@@ -130,7 +130,7 @@ def _reason(exc: BaseException) -> str:
 
 
 @dataclass(frozen=True)
-class _RouterOptions:
+class RouterOptions:
     """The shape of `quav router`'s ``--config`` file and flags; only zenoh's listen and config apply, and
     ``connect`` (``--zenoh-connect``: the routers to mesh with; not zenoh's own ``connect``, whose
     default is a client's router)."""
@@ -144,7 +144,8 @@ class _RouterOptions:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """`quav router`'s own options (the common ones are added by the dispatcher)."""
+    """`quav router`'s own options (the common ones, with ``--duration``/``--max-runtime`` in wall-clock
+    seconds, are added by the dispatcher)."""
     parser.add_argument(
         "--zenoh-connect",
         dest="connect",
@@ -153,14 +154,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=argparse.SUPPRESS,
         help="another zenoh router to mesh with, e.g. tcp/10.0.0.2:7447 (repeatable; retried in the "
         "background while it is away)",
-    )
-    parser.add_argument(
-        "--max-runtime",
-        dest="max_runtime_s",
-        type=float,
-        metavar="S",
-        default=argparse.SUPPRESS,
-        help="stop after S wall-clock seconds (default: run until Ctrl-C)",
     )
 
 
@@ -189,7 +182,7 @@ def _file_sets_listen(config_file: str | None) -> bool:
 def run(args: argparse.Namespace) -> int:
     """`quav router`: listens on tcp/127.0.0.1:7447 unless --zenoh-listen, ``listen`` in the ``[zenoh]``
     table of --config, or the zenoh config file's own ``listen/endpoints`` say otherwise."""
-    options = build_config(_RouterOptions, args)
+    options = build_config(RouterOptions, args)
     listen = options.zenoh.listen
     if not listen and not _file_sets_listen(options.zenoh.config_file):
         listen = RouterConfig.listen  # a [zenoh] table without `listen` keeps the loopback default

@@ -61,7 +61,11 @@ from quav_sitl.contracts.params import StateSource
 from quav_sitl.tools.options import (
     GCS_INSTANCE_BASE_PORT,
     GCS_PORT,
+    Pacing,
     build_config,
+    check_speed,
+    pacing,
+    set_help,
     speed_argument,
     vehicle_id,
 )
@@ -169,7 +173,9 @@ class UpConfig:
     scenario: str = "sitl-time-varying"
     vehicles: int = 1
     instance: int = 0  # the first vehicle's instance; vehicle k (0-based) is instance + k
-    speed: float | str = "max"
+    speed: float | str = (
+        "auto"  # for every plant: "auto" (from the scenario: `options.pacing`), "max", a ratio
+    )
     state_source: str = "estimate"
     router: bool = True
     router_connect: tuple[str, ...] = ()  # other routers our router meshes with (another host's stack)
@@ -201,10 +207,7 @@ class UpConfig:
             raise InvalidValue(
                 "predictor_vehicles", f"must be 'own' or 'all', got {self.predictor_vehicles!r}"
             )
-        if isinstance(self.speed, str) and self.speed != "max":
-            raise InvalidValue("speed", f"must be 'max' or a number > 0, got {self.speed!r}")
-        if not isinstance(self.speed, str) and not self.speed > 0:
-            raise InvalidValue("speed", f"must be 'max' or a number > 0, got {self.speed!r}")
+        check_speed(self.speed)
         if self.state_source not in tuple(StateSource):
             raise InvalidValue("state_source", f"must be 'estimate' or 'truth', got {self.state_source!r}")
         if self.restart not in RESTART_POLICIES:
@@ -257,6 +260,14 @@ class UpConfig:
     def instances(self) -> tuple[int, ...]:
         return tuple(range(self.instance, self.instance + self.vehicles))
 
+    def pacing(self) -> Pacing:
+        """The plants' speed and why (each plant resolves ``auto`` from the same scenario file): loads
+        the scenario, so a bad name is a ConfigError before any child starts."""
+        from quav_sitl.contracts.params import load_scenario
+
+        scenario = load_scenario(self.scenario)
+        return pacing(self.speed, scenario=scenario.name, autostart=scenario.autostart)
+
     @property
     def predictor_serves(self) -> tuple[int, ...]:
         """The vehicle ids the predictor serves: this stack's (``own``), or () for every vehicle."""
@@ -290,9 +301,10 @@ def plan(config: UpConfig) -> list[Child]:
     return [Child.from_spec(spec) for spec in plan_specs(config)]
 
 
-def status_table(config: UpConfig, children: Sequence[Child]) -> str:
-    """The table printed once the stack is ready: processes, then the URLs a user needs."""
-    return format_status_table(config, [c.status_row() for c in children])
+def status_table(config: UpConfig, children: Sequence[Child], *, speed: Pacing | None = None) -> str:
+    """The table printed once the stack is ready: processes, then the URLs a user needs (and the
+    plants' ``speed``, if given)."""
+    return format_status_table(config, [c.status_row() for c in children], speed=speed)
 
 
 def main(
@@ -308,17 +320,25 @@ def main(
     setup_logging(config.log_level, name="quav.up")
     out = sys.stdout if out is None else out
     log_out = sys.stderr if log_out is None else log_out
+    speed = config.pacing()
+    _log.info("%s", speed)  # which speed the plants run at, and why
     children = plan(config)
     with stop_on_signals(stop, exit_deadline_s=STOP_GRACE_S + EXIT_DEADLINE_S) as stopping:
         try:
-            return _supervise(config, children, stop=stopping, out=out, log_out=log_out)
+            return _supervise(config, children, stop=stopping, out=out, log_out=log_out, speed=speed)
         finally:
             stop_all(children)
             _log.info("stack stopped")
 
 
 def _supervise(
-    config: UpConfig, children: list[Child], *, stop: threading.Event, out: IO[str], log_out: IO[str]
+    config: UpConfig,
+    children: list[Child],
+    *,
+    stop: threading.Event,
+    out: IO[str],
+    log_out: IO[str],
+    speed: Pacing | None = None,
 ) -> int:
     tokens = Tokens(config.connect_endpoints, config.zenoh.config_file)
     deadline = time.monotonic() + config.ready_timeout_s
@@ -328,8 +348,9 @@ def _supervise(
 
     try:
         return _supervise_with(
-            config, children, stop=stop, out=out, log_out=log_out, tokens=tokens, preflight=preflight
-        )
+            config, children, stop=stop, out=out, log_out=log_out, tokens=tokens, preflight=preflight,
+            speed=speed,
+        )  # fmt: skip
     finally:
         tokens.close()
 
@@ -379,27 +400,43 @@ def _supervise_with(
     log_out: IO[str],
     tokens: Callable[[], set[str]],
     preflight: Callable[[], str | None] | None = None,
+    speed: Pacing | None = None,
 ) -> int:
     """`quav_sitl.tools.up_supervisor.supervise` with this config and this module's restart policy."""
     policy = RestartPolicy(config.restart, MAX_RESTARTS, RESTART_WINDOW_S, RESTART_BACKOFF_S)
     return supervise(
         children, policy=policy, ready_timeout_s=config.ready_timeout_s,
-        status=lambda: status_table(config, children), stop=stop, out=out, log_out=log_out, tokens=tokens,
-        preflight=preflight,
+        status=lambda: status_table(config, children, speed=speed), stop=stop, out=out, log_out=log_out,
+        tokens=tokens, preflight=preflight,
     )  # fmt: skip
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sup = argparse.SUPPRESS
-    parser.add_argument("--scenario", default=sup, help="scenario every vehicle flies (sitl-time-varying)")
-    parser.add_argument("--vehicles", type=int, metavar="N", default=sup, help="number of vehicles (1)")
-    parser.add_argument(
-        "--speed", default=sup, type=speed_argument, help="'max' or a sim/wall ratio, for every plant (max)"
-    )
-    parser.add_argument(
-        "--state-source", choices=tuple(StateSource), default=sup,
-        help="what the controllers fly on (estimate)",
+    set_help(
+        parser, "zenoh_listen",
+        f"where the stack's router listens, and its children connect (repeatable; default: {DEFAULT_ROUTER})",
     )  # fmt: skip
+    set_help(
+        parser, "zenoh_connect",
+        "with --no-router: the router the children connect to (repeatable)",
+    )  # fmt: skip
+    set_help(
+        parser, "zenoh_config",
+        "quav up's own zenoh config file, for its session that watches the controllers' liveliness "
+        "tokens; the children's are --zenoh-role-config",
+    )  # fmt: skip
+    parser.add_argument("--scenario", default=sup, help="scenario every vehicle flies")
+    parser.add_argument("--vehicles", type=int, metavar="N", default=sup, help="number of vehicles")
+    parser.add_argument(
+        "--speed", default=sup, type=speed_argument,
+        help="every plant's: 'auto' (real time for a scenario that waits on the ground for a ground station "
+        "or an external firmware, interactive and external; else max), 'max' (as fast as the lockstep "
+        "goes) or a sim/wall ratio, e.g. 1.0 for real time",
+    )  # fmt: skip
+    parser.add_argument(
+        "--state-source", choices=tuple(StateSource), default=sup, help="what the controllers fly on"
+    )
     parser.add_argument(
         "--no-router", dest="router", action="store_false", default=sup,
         help="do not start a router; the children connect to --zenoh-connect",
@@ -414,28 +451,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--predictor-vehicles", dest="predictor_vehicles", choices=PREDICTOR_VEHICLES, default=sup,
-        help="what the predictor serves: this stack's vehicles (own, the default: two stacks on one "
-        "network never forecast a vehicle twice) or every vehicle on the network (all)",
+        help="what the predictor serves: this stack's vehicles (own: two stacks on one network never "
+        "forecast a vehicle twice) or every vehicle on the network (all)",
     )  # fmt: skip
     parser.add_argument(
         "--ready-timeout", dest="ready_timeout_s", type=float, metavar="S", default=sup,
-        help="wall seconds for the whole stack to become ready (60)",
+        help="wall-clock seconds for the whole stack to become ready",
     )  # fmt: skip
     parser.add_argument(
         "--gcs", metavar="URL", action="append", default=sup,
-        help="a ground-station endpoint every vehicle shares (repeatable; default udpout:127.0.0.1:14550); "
-        "each vehicle also sends to udpout:127.0.0.1:14540+i",
+        help="a ground-station endpoint every vehicle shares; each vehicle also sends to "
+        "udpout:127.0.0.1:14540+i (repeatable; default: udpout:127.0.0.1:14550)",
     )  # fmt: skip
     parser.add_argument(
         "--no-gcs", dest="no_gcs", action="store_true", default=sup, help="no ground-station link"
     )
     parser.add_argument(
-        "--model", metavar="DIR", default=sup, help="the predictor's model (the packaged default)"
+        "--model", metavar="DIR", default=sup, help="the predictor's model (default: the packaged model)"
     )
     parser.add_argument(
         "--restart", choices=RESTART_POLICIES, default=sup,
-        help="a part that dies: stop the stack (stop, the default) or restart it (always; 5 deaths of "
-        "one part within 60 s stop the stack)",
+        help="a part that dies: 'stop' stops the stack, 'always' restarts the part; 5 deaths of one part "
+        "within 60 s stop the stack",
     )  # fmt: skip
     parser.add_argument(
         "--zenoh-role-config", dest="zenoh_role_config", metavar="KIND=FILE.json5", action="append",

@@ -1,8 +1,9 @@
 """`quav up`'s status table (docs/design.md §9): pure formatting, printed once the stack is ready.
 
-The processes (name, pid, state), then the URLs a user needs: the stack's zenoh endpoints (and the
-routers its own meshes with), each vehicle's MAVLink sysid, ground-station URLs and home, the vehicles
-its predictor forecasts, how to attach a ground station, `quav alerts`, and how to stop.
+The processes (name, pid, state), the plants' speed and why, then the URLs a user needs: the stack's
+zenoh endpoints (and the routers its own meshes with), each vehicle's MAVLink sysid, ground-station URLs
+and home, the vehicles its predictor forecasts, how to attach a ground station, `quav alerts`, and how
+to stop.
 """
 
 from __future__ import annotations
@@ -10,7 +11,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Protocol
 
-from quav_sitl.tools.options import GCS_PORT, home_for_instance, vehicle_id
+from quav_sitl.tools.options import GCS_PORT, Pacing, home_for_instance, vehicle_id
 from quav_sitl.tools.up_plan import CHILD_KINDS, StackConfig
 
 __all__ = ["StatusConfig", "format_status_table"]
@@ -23,9 +24,11 @@ class StatusConfig(StackConfig, Protocol):
     def no_gcs(self) -> bool: ...
 
 
-def format_status_table(config: StatusConfig, rows: Sequence[tuple[str, str, str]]) -> str:
+def format_status_table(
+    config: StatusConfig, rows: Sequence[tuple[str, str, str]], *, speed: Pacing | None = None
+) -> str:
     """The table printed once the stack is ready: processes (``rows`` of name, pid, state), then the
-    URLs a user needs."""
+    plants' ``speed`` and why (if given), then the URLs a user needs."""
     table = [("PROCESS", "PID", "STATE"), *rows]
     width = [max(len(r[k]) for r in table) for k in range(3)]
     lines = ["quav up: the stack is ready", ""]
@@ -33,7 +36,10 @@ def format_status_table(config: StatusConfig, rows: Sequence[tuple[str, str, str
     zenoh = ", ".join(config.connect_endpoints)
     if config.router and config.router_connect:
         zenoh += f" (this stack's router, meshed with {', '.join(config.router_connect)})"
-    lines += ["", f"  zenoh:          {zenoh}"]
+    lines.append("")
+    if speed is not None:
+        lines.append(f"  speed:          {str(speed).removeprefix('speed ')}")
+    lines.append(f"  zenoh:          {zenoh}")
     for i in config.instances:
         home = home_for_instance(i)
         urls = ", ".join(config.gcs_urls(i)) or "none (--no-gcs)"
