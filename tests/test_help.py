@@ -63,7 +63,7 @@ def test_each_option_states_its_config_default_and_the_key_it_sets(name: str) ->
         default = options.config_default(cls, key)  # KeyError: the help names a key the config lacks
         if action.dest != "out":  # (montecarlo's is given: it has none)
             assert _dotted(built, key) == default, f"{name} {flag}: runs with {_dotted(built, key)!r}"
-        stated = options.render_default(default, key)
+        stated = options.stated_default(action, default, key)
         if action.nargs == 0:  # a flag: it names the value it sets, and that is not the default
             assert notes["sets"] == options.render_default(action.const, ""), flag
             assert action.const != default, flag
@@ -124,10 +124,11 @@ _VALUES: dict[str, str] = {
     "gcs": "udpout:127.0.0.1:14560", "router_connect": "tcp/127.0.0.2:7447", "connect": "tcp/127.0.0.2:7447",
     "zenoh_connect": "tcp/127.0.0.2:7447", "zenoh_listen": "tcp/127.0.0.1:46001", "signing_key": "key.bin",
     "tlog": "gcs.tlog", "speed": "2.0", "vary": "disturbance.omega", "warning_m": "0.5", "critical_m": "2.0",
-    "clear_m": "0.1", "vehicles": "2", "vehicle": "2", "record_every": "3",
+    "clear_m": "0.1", "vehicles": "2", "vehicle": "2", "record_every": "3", "scenarios": "hover",
+    "controllers": "pid",
 }  # fmt: skip
 _BASE: dict[str, list[str]] = {"montecarlo": ["--out", "mc.npz"]}  # what a command needs to build at all
-_OUT = {"montecarlo": "other.npz", "simulate": "run.npz"}
+_OUT = {"montecarlo": "other.npz", "simulate": "run.npz", "paper": "other-out"}
 
 
 def _argv(name: str, action: argparse.Action, default: Any, tmp_path: Path) -> list[str]:

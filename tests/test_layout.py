@@ -11,7 +11,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("quav_sitl", "firmware_bridge", "predictor_service")
-# quav_sitl's command dispatcher starts each subcommand's package lazily (docs/design.md §1)
+# quav_sitl's command dispatcher starts each subcommand's package lazily (docs/design.md §1); so does
+# `quav paper` (quav_sitl.tools.paper), by name through importlib, which this graph does not see: it runs
+# firmware_bridge's step and then predictor_service's and hands the flight between them as a file
 DISPATCHER = "quav_sitl.tools.cli"
 
 

@@ -152,11 +152,12 @@ def test_cli_config_file_and_scenario_overrides(tmp_path) -> None:
 
 
 def test_paper_cli_writes_tables_and_figures(tmp_path) -> None:
-    from firmware_bridge.harness import paper
+    from quav_sitl.tools import paper
 
     out = tmp_path / "paper"
     args = _args("--out", str(out), "--scenarios", "paper-time-varying", "paper-constant-infeasible",
-                 "--controllers", "smc", "se3", "--duration", "0.3", module=paper)  # fmt: skip
+                 "--controllers", "smc", "se3", "--duration", "0.3", "--no-theory", "--no-prediction",
+                 module=paper)  # fmt: skip
     assert paper.run(args) == 0
     rows = json.loads((out / "metrics.json").read_text(encoding="utf-8"))
     assert [(r["scenario"], r["controller"]) for r in rows] == [
@@ -166,6 +167,7 @@ def test_paper_cli_writes_tables_and_figures(tmp_path) -> None:
     assert "INFEASIBLE" in (out / "metrics.md").read_text(encoding="utf-8")
     for suffix in ("track3d", "position_error", "attitude", "control", "mass", "disturbance"):
         assert (out / f"paper-time-varying_{suffix}.png").stat().st_size > 1000
+    assert "was skipped (--no-prediction)" in (out / "claims.md").read_text(encoding="utf-8")
 
 
 def test_plugin_controller_by_import_path() -> None:

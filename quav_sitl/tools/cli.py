@@ -102,9 +102,11 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
     Subcommand(
         "paper",
         "reproduce the paper's figures and metric tables",
-        "Fly the paper's scenarios with SMC, PID and SE(3) and write Figs. 7-16 and metric tables.",
-        "firmware_bridge.harness.paper",
+        "Fly the paper's scenarios with SMC, PID and SE(3); write Figs. 7-16, the metric tables and "
+        "claims.md; run the prediction study on the paper-time-varying SMC flight (Figs. 17-21).",
+        "quav_sitl.tools.paper",
         zenoh=False,
+        config="PaperConfig",
     ),
     Subcommand(
         "dataset",

@@ -407,6 +407,14 @@ def render_default(value: Any, key: str) -> str | None:
     return text
 
 
+def stated_default(action: argparse.Action, value: Any, key: str) -> str | None:
+    """`render_default` for ``action``'s help: a list the option takes as several words (``nargs="+"``,
+    ``--scenarios a b``) is stated as it is typed, space-separated; other lists comma-separated."""
+    if isinstance(value, tuple) and value and action.nargs in ("+", "*"):
+        return " ".join(str(v) for v in value)
+    return render_default(value, key)
+
+
 def final_group(text: str) -> int | None:
     """Where the parenthesised group that ends ``text`` starts (None if ``text`` ends in none)."""
     if not text.endswith(")"):
@@ -461,7 +469,8 @@ def document_options(parser: argparse.ArgumentParser, cls: type) -> None:
         except KeyError:
             raise ValueError(f"{action.option_strings[0]} sets {key!r}, which {cls.__name__} lacks") from None
         sets = action.const if action.nargs == 0 else None
-        action.help = help_with_key(action.help, key=key, default=default, sets=sets)
+        stated = stated_default(action, default, key)  # as the help states it, already rendered
+        action.help = help_with_key(action.help, key=key, default=stated, sets=sets)
 
 
 def build_config(cls: type[T], args: argparse.Namespace) -> T:
