@@ -3,17 +3,25 @@
 #   docker compose up --build     build the image (Dockerfile) and start the stack; Ctrl-C stops it
 #   docker compose down           stop and remove it
 #
+# Runs on Compose v2 (`docker compose`) and on Compose 1.29 (`docker-compose`, e.g. Debian bookworm's
+# with its engine 20.10): it uses only keys both accept (tests/test_compose.py holds it to them, and runs
+# `docker-compose config -q` on it where that is installed). So there is no top-level `name:`, which 1.29
+# refuses: the project is named after this directory unless `-p NAME` or COMPOSE_PROJECT_NAME says
+# otherwise (e.g. COMPOSE_PROJECT_NAME=quav). `host-gateway` needs Docker engine 20.10 or later.
+# tests/docker/compose_e2e.sh runs the stack end to end (opt-in, needs Docker).
+#
 # Services, one process each, all but the router from the Dockerfile's image (entrypoint `quav`):
 #   zenoh       the zenoh router (eclipse/zenoh, the release of the image's eclipse-zenoh Python package),
 #               listening on tcp/0.0.0.0:7447 inside the compose network, multicast scouting off;
-#               published to the host on 127.0.0.1:7447 only, so on the host `quav alerts` (its default
-#               endpoint is tcp/127.0.0.1:7447; `--zenoh-connect tcp/localhost:7447` also works over IPv4)
-#               and `quav record` see the stack's keys.
+#               published to the host on 127.0.0.1:7447 (QUAV_ZENOH_HOST_PORT) only, so on the host
+#               `quav alerts` (its default endpoint is tcp/127.0.0.1:7447; `--zenoh-connect
+#               tcp/localhost:7447` also works over IPv4) and `quav record` see the stack's keys.
 #   plant       quav plant --instance 0: PX4's simulator protocol on TCP 4560, bound to 0.0.0.0 inside the
 #               compose network (not published to the host).
 #   controller  quav controller --instance 0 --host plant: flies the plant in lockstep; MAVLink to the
-#               host's ground stations, UDP 14550 (QGroundControl's default) and 14540 (MAVSDK's
-#               udp://:14540), at host.docker.internal (mapped to the host by extra_hosts: host-gateway).
+#               host's ground stations, UDP 14550 (QGroundControl's default; QUAV_GCS_PORT) and 14540
+#               (MAVSDK's udp://:14540; QUAV_GCS_PORT_1), at host.docker.internal (mapped to the host
+#               by extra_hosts: host-gateway).
 #               Linux: a host firewall must let UDP in from the Docker bridge networks.
 #   predictor   quav predictor: forecasts every vehicle's tracking error, publishes quav/{v}/forecast and
 #               quav/{v}/alerts.
@@ -42,6 +50,11 @@
 #                                     model shipped in the package. Mount your own in an override file,
 #                                     e.g. `volumes: ["./model:/models/mine:ro"]` and QUAV_MODEL=/models/mine
 #   QUAV_GCS_HOST=host.docker.internal  where the controllers send MAVLink (UDP 14550 and 14540+i)
+#   QUAV_GCS_PORT=14550               the ground-station port every controller sends to (QGroundControl's
+#                                     default; all vehicles share it, as in PX4's multi-vehicle SITL)
+#   QUAV_GCS_PORT_1=14540             vehicle 1's own ground-station port (MAVSDK's udp://:14540)
+#   QUAV_GCS_PORT_2=14541             vehicle 2's own one (profile vehicle2)
+#   QUAV_ZENOH_HOST_PORT=7447         the host port (on 127.0.0.1) the router's 7447 is published on
 #   QUAV_LOG_LEVEL=INFO               log level of every quav process (DEBUG, INFO, WARNING, ERROR)
 #
 # Several vehicles. Vehicle 2 is defined below under the profile `vehicle2`:
@@ -50,8 +63,8 @@
 # and controller-2 (--instance 1 --host plant-2; ground stations on UDP 14550, shared by all vehicles as
 # in PX4's multi-vehicle SITL, and 14541). The one predictor serves every vehicle. For vehicle k+1 copy
 # that pair as plant-(k+1) / controller-(k+1) with --instance k, --host plant-(k+1), the second --gcs
-# on port 14540+k and the healthcheck ports 4560+k. (Every vehicle flies the scenario from the same
-# start point: spawn offsets are not implemented yet.)
+# on port 14540+k (a variable QUAV_GCS_PORT_(k+1) with that default) and the healthcheck ports 4560+k.
+# (Every vehicle flies the scenario from the same start point: spawn offsets are not implemented yet.)
 #
 # Healthchecks read the container's own /proc/net/tcp and make no connection: a TCP connect to the
 # plant's port would be taken for a controller (the plant serves one at a time and logs each one).
@@ -62,8 +75,6 @@
 #   opens after the model is loaded, just before it subscribes).
 # Restart: the router and the predictor unless-stopped; the plant and the controllers on-failure (a
 # plant exits 0 once its runs are flown, and stays down).
-
-name: quav
 
 x-quav-image: &quav-image
   build:
@@ -105,7 +116,7 @@ services:
       - tcp/0.0.0.0:7447
       - --no-multicast-scouting
     ports:
-      - "127.0.0.1:7447:7447"
+      - "127.0.0.1:${QUAV_ZENOH_HOST_PORT:-7447}:7447"
     healthcheck:
       # 1D17 is 7447 in hex; 0A is TCP_LISTEN.
       test: ["CMD-SHELL", "grep -qE ':1D17 [0-9A-F]+:[0-9A-F]+ 0A ' /proc/net/tcp"]
@@ -160,9 +171,9 @@ services:
       - --state-source
       - "${QUAV_STATE_SOURCE:-estimate}"
       - --gcs
-      - "udpout:${QUAV_GCS_HOST:-host.docker.internal}:14550"
+      - "udpout:${QUAV_GCS_HOST:-host.docker.internal}:${QUAV_GCS_PORT:-14550}"
       - --gcs
-      - "udpout:${QUAV_GCS_HOST:-host.docker.internal}:14540"
+      - "udpout:${QUAV_GCS_HOST:-host.docker.internal}:${QUAV_GCS_PORT_1:-14540}"
       - --zenoh-connect
       - tcp/zenoh:7447
       - --log-level
@@ -259,9 +270,9 @@ services:
       - --state-source
       - "${QUAV_STATE_SOURCE:-estimate}"
       - --gcs
-      - "udpout:${QUAV_GCS_HOST:-host.docker.internal}:14550"
+      - "udpout:${QUAV_GCS_HOST:-host.docker.internal}:${QUAV_GCS_PORT:-14550}"
       - --gcs
-      - "udpout:${QUAV_GCS_HOST:-host.docker.internal}:14541"
+      - "udpout:${QUAV_GCS_HOST:-host.docker.internal}:${QUAV_GCS_PORT_2:-14541}"
       - --zenoh-connect
       - tcp/zenoh:7447
       - --log-level

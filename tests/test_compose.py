@@ -6,6 +6,11 @@ into the process's config by `build_config` (as `quav NAME` would), with the com
 defaults and at other values; ports and vehicle numbering come from `quav_sitl.tools.options`; the zenoh image
 follows the installed eclipse-zenoh; the entrypoint wrappers and healthchecks are run here (a stub
 `quav`, real sockets). The compose file needs PyYAML: without it those tests are skipped.
+
+The file must load on Compose v2 and on Compose 1.29 (Debian bookworm's `docker-compose`, issue 23 item 7):
+its keys are held to those 1.29's schema accepts, and where `docker-compose` or `docker compose` is
+installed, `config -q` is run on it. The end-to-end run in containers, tests/docker/compose_e2e.sh, runs
+here only with Docker and QUAV_DOCKER_E2E=1.
 """
 
 from __future__ import annotations
@@ -18,6 +23,8 @@ import json
 import os
 import re
 import shlex
+import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -63,6 +70,10 @@ CUSTOM_ENV = {
     "QUAV_MODEL": "/models/mine",
     "QUAV_GCS_HOST": "192.0.2.7",
     "QUAV_LOG_LEVEL": "DEBUG",
+    "QUAV_GCS_PORT": "24550",
+    "QUAV_GCS_PORT_1": "24540",
+    "QUAV_GCS_PORT_2": "24541",
+    "QUAV_ZENOH_HOST_PORT": "17447",
 }
 
 
@@ -434,7 +445,7 @@ def test_every_variable_is_documented_with_its_default(raw_compose: dict[str, An
         assert re.search(rf"^#\s+{name}={re.escape(default)}(\s|$)", header, re.M), (
             f"document {name}={default}"
         )
-    documented = set(re.findall(r"^#\s+(QUAV_[A-Z_]+)=", header, re.M))
+    documented = set(re.findall(r"^#\s+(QUAV_[A-Z0-9_]+)=", header, re.M))
     assert documented == set(defaults), "the header documents exactly the variables in use"
 
 
@@ -648,3 +659,164 @@ def test_dockerfile_compiles_the_kernels_at_build_time_for_any_cpu() -> None:
     assert "paper-time-varying" in flights and "sitl-time-varying" in flights, "paper and realistic kernels"
     assert "chmod -R a+rwX" in flights, "the container's user may add to the cache"
     assert kinds.index("USER") > warm[0]
+
+
+# --- compose: host ports ---------------------------------------------------------------------------
+
+
+def test_the_host_ports_are_variables_defaulting_to_the_contract(
+    raw_compose: dict[str, Any], stub_path: Path
+) -> None:
+    """Host-side ports can be moved (e.g. by tests/docker/compose_e2e.sh, beside other users of 14550,
+    14540 and 7447 on one machine); their defaults are the contract's ports."""
+    zenoh = raw_compose["services"]["zenoh"]
+    assert zenoh["ports"] == [f"127.0.0.1:${{QUAV_ZENOH_HOST_PORT:-{ROUTER_PORT}}}:{ROUTER_PORT}"]
+    host = f"${{QUAV_GCS_HOST:-{GCS_HOST}}}"
+    custom = resolve(raw_compose, CUSTOM_ENV)
+    assert custom["services"]["zenoh"]["ports"] == [
+        f"127.0.0.1:{CUSTOM_ENV['QUAV_ZENOH_HOST_PORT']}:{ROUTER_PORT}"
+    ]
+    controllers = 0
+    for name, service in quav_services(raw_compose).items():
+        if service["command"][0] != "controller":
+            continue
+        controllers += 1
+        instance = int(service["command"][service["command"].index("--instance") + 1])
+        v = options.vehicle_id(instance)
+        own = f"QUAV_GCS_PORT_{v}"
+        assert gcs_values(service["command"]) == [
+            f"udpout:{host}:${{QUAV_GCS_PORT:-{options.GCS_PORT}}}",
+            f"udpout:{host}:${{{own}:-{options.GCS_INSTANCE_BASE_PORT + instance}}}",
+        ], name
+        argv = container_argv(custom["services"][name], stub_path)
+        assert list(parse(argv).gcs) == [
+            f"udpout:{CUSTOM_ENV['QUAV_GCS_HOST']}:{CUSTOM_ENV['QUAV_GCS_PORT']}",
+            f"udpout:{CUSTOM_ENV['QUAV_GCS_HOST']}:{CUSTOM_ENV[own]}",
+        ], name
+    assert controllers >= 2, "vehicle 1 and the profile's vehicle 2"
+
+
+# --- compose: Compose v2 and Compose 1.29 ----------------------------------------------------------
+
+# What Compose 1.29.2's schema (compose/config/compose_spec.json, the one it applies to a file without
+# `version:`) accepts; anything else, e.g. the top-level `name:` of Compose v2, it refuses with
+# "'name' does not match any of the regexes: '^x-'". Extension keys (x-...) are allowed at each level.
+COMPOSE_1_29_TOP_LEVEL = {"version", "services", "networks", "volumes", "secrets", "configs"}
+COMPOSE_1_29_SERVICE = {
+    "blkio_config", "build", "cap_add", "cap_drop", "cgroup_parent", "command", "configs",
+    "container_name", "cpu_count", "cpu_percent", "cpu_period", "cpu_quota", "cpu_rt_period",
+    "cpu_rt_runtime", "cpu_shares", "cpus", "cpuset", "credential_spec", "depends_on", "deploy",
+    "device_cgroup_rules", "devices", "dns", "dns_opt", "dns_search", "domainname", "entrypoint",
+    "env_file", "environment", "expose", "extends", "external_links", "extra_hosts", "group_add",
+    "healthcheck", "hostname", "image", "init", "ipc", "isolation", "labels", "links", "logging",
+    "mac_address", "mem_limit", "mem_reservation", "mem_swappiness", "memswap_limit", "network_mode",
+    "networks", "oom_kill_disable", "oom_score_adj", "pid", "pids_limit", "platform", "ports",
+    "privileged", "profiles", "pull_policy", "read_only", "restart", "runtime", "scale", "secrets",
+    "security_opt", "shm_size", "stdin_open", "stop_grace_period", "stop_signal", "storage_opt",
+    "sysctls", "tmpfs", "tty", "ulimits", "user", "userns_mode", "volumes", "volumes_from",
+    "working_dir",
+}  # fmt: skip
+COMPOSE_1_29_BUILD = {
+    "context", "dockerfile", "args", "labels", "cache_from", "network", "target", "shm_size",
+    "extra_hosts", "isolation",
+}  # fmt: skip
+COMPOSE_1_29_HEALTHCHECK = {"disable", "interval", "retries", "start_period", "test", "timeout"}
+COMPOSE_1_29_CONDITIONS = {"service_started", "service_healthy", "service_completed_successfully"}
+
+
+def _unknown(mapping: dict[str, Any], allowed: set[str]) -> set[str]:
+    return {key for key in mapping if key not in allowed and not str(key).startswith("x-")}
+
+
+def test_the_file_uses_only_what_compose_1_29_accepts(raw_compose: dict[str, Any]) -> None:
+    assert not _unknown(raw_compose, COMPOSE_1_29_TOP_LEVEL), (
+        "Compose 1.29 refuses these top-level keys (no `name:`: use -p or COMPOSE_PROJECT_NAME)"
+    )
+    assert "version" not in raw_compose, "no `version:`: 1.29 and v2 then both read the Compose Spec"
+    for name, service in raw_compose["services"].items():
+        assert not _unknown(service, COMPOSE_1_29_SERVICE), name
+        if isinstance(service.get("build"), dict):
+            assert not _unknown(service["build"], COMPOSE_1_29_BUILD), name
+        assert not _unknown(service.get("healthcheck", {}), COMPOSE_1_29_HEALTHCHECK), name
+        depends = service.get("depends_on", {})
+        if isinstance(depends, dict):
+            for dependency, entry in depends.items():
+                # v2's `required:` and `restart:` are refused by 1.29: only `condition`
+                assert set(entry) == {"condition"}, f"{name} -> {dependency}"
+                assert entry["condition"] in COMPOSE_1_29_CONDITIONS, f"{name} -> {dependency}"
+    for text in strings(raw_compose):
+        for variable, op, _ in variables(text):
+            # 1.29 interpolates ${V}, ${V:-x}, ${V-x}, ${V:?x}, ${V?x}, not v2's ${V:+x} / ${V+x}
+            assert op in (None, ":-", "-", ":?", "?"), f"${{{variable}{op}...}}"
+
+
+def _compose_commands() -> list[tuple[str, list[str]]]:
+    found: list[tuple[str, list[str]]] = []
+    if shutil.which("docker-compose"):
+        found.append(("docker-compose", ["docker-compose"]))
+    if shutil.which("docker"):
+        try:
+            done = subprocess.run(["docker", "compose", "version"], capture_output=True, timeout=30)
+        except (OSError, subprocess.TimeoutExpired):
+            done = None
+        if done is not None and done.returncode == 0:
+            found.append(("docker compose", ["docker", "compose"]))
+    return found
+
+
+@pytest.mark.parametrize("env", [{}, CUSTOM_ENV], ids=["defaults", "custom"])
+@pytest.mark.parametrize("profile", [[], ["--profile", "vehicle2"]], ids=["default", "vehicle2"])
+def test_the_installed_compose_accepts_the_file(env: dict, profile: list[str]) -> None:
+    """`config -q` of each installed Compose (docker-compose 1.29 and/or the v2 plugin) passes."""
+    commands = _compose_commands()
+    if not commands:
+        pytest.skip("neither docker-compose nor the docker compose plugin is installed")
+    environment = {k: v for k, v in os.environ.items() if not k.startswith(("QUAV_", "COMPOSE_"))}
+    environment.update(env)
+    for label, command in commands:
+        done = subprocess.run(
+            [*command, "-f", str(COMPOSE), *profile, "config", "-q"],
+            cwd=ROOT,
+            env=environment,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert done.returncode == 0, f"{label} refuses docker-compose.yml: {done.stderr.strip()}"
+
+
+# --- the end-to-end script (opt-in) ----------------------------------------------------------------
+
+E2E_SCRIPT = ROOT / "tests" / "docker" / "compose_e2e.sh"
+
+
+def test_the_e2e_script_is_opt_in_and_uses_free_ports() -> None:
+    text = E2E_SCRIPT.read_text(encoding="utf-8")
+    assert text.startswith("#!/usr/bin/env bash\n")
+    bash = shutil.which("bash")
+    if bash is not None:
+        assert subprocess.run([bash, "-n", str(E2E_SCRIPT)], timeout=30).returncode == 0
+    for name in ("QUAV_ZENOH_HOST_PORT", "QUAV_GCS_PORT", "QUAV_GCS_PORT_1"):
+        match = re.search(rf"^export {name}=\$\{{{name}:-(\d+)\}}$", text, re.M)
+        assert match, f"the script sets {name}"
+        assert int(match[1]) not in (ROUTER_PORT, options.GCS_PORT, options.GCS_INSTANCE_BASE_PORT), name
+    assert re.search(r"^trap .* EXIT$", text, re.M), "the stack comes down however the script ends"
+
+
+@pytest.mark.skipif(os.environ.get("QUAV_DOCKER_E2E") != "1", reason="opt-in: QUAV_DOCKER_E2E=1")
+@pytest.mark.skipif(shutil.which("docker") is None, reason="needs docker")
+@pytest.mark.timeout(2400)  # a build after a source edit re-runs the numba warm-up: minutes on 2 cores
+def test_compose_e2e() -> None:
+    """Build, start, see heartbeats and forecasts on the host, stop (tests/docker/compose_e2e.sh)."""
+    script = subprocess.Popen(["bash", str(E2E_SCRIPT)], cwd=ROOT, start_new_session=True)
+    try:
+        returncode = script.wait(timeout=2100)
+    except subprocess.TimeoutExpired:
+        os.killpg(script.pid, signal.SIGTERM)  # the script and its compose; its trap brings the stack down
+        try:
+            script.wait(timeout=180)
+        except subprocess.TimeoutExpired:
+            os.killpg(script.pid, signal.SIGKILL)
+            script.wait()
+        pytest.fail("tests/docker/compose_e2e.sh did not finish in 2100 s")
+    assert returncode == 0
