@@ -36,6 +36,8 @@ class FlightSettings:
     datalink_loss_action: FailsafeAction = "return"  # NAV_DLL_ACT (PX4: disabled)
     disarm_land_s: float = 2.0  # COM_DISARM_LAND (sim): disarm this long after the land detector fires
     disarm_preflight_s: float = 10.0  # COM_DISARM_PRFLT (sim): disarm if armed on the ground this long
+    mission_first_wp_max_m: float = 900.0  # MIS_DIST_1WP: refuse an upload whose first item is farther
+    mission_between_wps_max_m: float = 900.0  # MIS_DIST_WPS: … or items farther apart (0: no limit)
     battery_capacity_mah: float = 16000.0  # BAT1_CAPACITY
     battery_cells: int = 4  # BAT1_N_CELLS
     battery_v_charged: float = 4.2  # BAT1_V_CHARGED: per cell, full

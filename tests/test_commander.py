@@ -231,3 +231,80 @@ def test_battery_drains_at_the_motor_model_power_and_its_voltage_sags() -> None:
         settings.battery_cells * settings.battery_v_empty,
     )
     assert power * 60 / full_oc / 3.6 <= battery.used_mah <= power * 60 / empty_oc / 3.6  # mAh = ∫ P/V dt
+
+
+# ------------------------------------------------------------------ honest statuses (issue 23)
+
+
+def test_a_flight_that_landed_without_a_planned_descent_disarms_as_landed() -> None:
+    """Issue 23: a flight whose mission brought it down to the ground (a waypoint at the ground's height),
+    then held there in AUTO.LOITER, used to disarm after COM_DISARM_PRFLT saying "no take-off". It took
+    off: it disarms COM_DISARM_LAND after the land detector fires, saying "landed"."""
+    ground = [cm.Waypoint(0, cm.NAV_WAYPOINT, (0.0, 0.0, 0.0))]
+    flight = fly(
+        [(0.2, lambda c: c.arm()), (0.5, lambda c: c.takeoff()), (8.0, lambda c: c.set_mission(ground)),
+         (8.1, lambda c: c.start_mission()), (16.0, lambda c: c.hold())],
+        until_s=40.0,
+        stop=lambda f: not f.firmware.commander.armed and f.samples[-1][0] > 16.0,
+    )  # fmt: skip
+    assert max(s[1][2] for s in flight.samples) > 2.0  # it flew
+    t_end, pos, mode, armed, _ = flight.samples[-1]
+    assert not armed and mode == cm.MODE_LOITER and pos[2] < 0.1
+    assert "Disarmed (landed)" in _texts(flight)
+    assert "Disarmed (no take-off)" not in _texts(flight)
+    t_landed = next(t for t, *_, landed in flight.samples if t > 16.0 and landed == cm.LandedState.ON_GROUND)
+    assert t_end - t_landed < FlightSettings().disarm_land_s + 0.5  # COM_DISARM_LAND, not COM_DISARM_PRFLT
+
+
+def test_arming_refused_in_a_mode_that_does_not_arm_says_so_the_right_way_round() -> None:
+    """Issue 23: "Arming denied: not in AUTO.RTL" was printed while in AUTO.RTL."""
+    c = _commander()
+    c.mode = cm.MODE_RTL  # after a return that landed and disarmed
+    assert c.arm() == cm.Outcome(
+        False,
+        "Arming denied: the vehicle does not arm in AUTO.RTL "
+        "(select AUTO.LOITER, AUTO.TAKEOFF, AUTO.MISSION or OFFBOARD first)",
+    )
+    c.mode = cm.MODE_LOITER
+    assert c.arm().accepted
+
+
+def test_mission_start_while_disarmed_arms_and_flies_as_px4_does() -> None:
+    """Issue 23: MISSION_START on the ground, disarmed, was accepted and then nothing happened. PX4's
+    commander selects AUTO.MISSION and arms; so does this one, and a refusal says why."""
+    c = _commander()
+    assert c.mission_start() == cm.Outcome(False, "Mission start denied: no mission uploaded")
+    mission = [cm.Waypoint(0, cm.NAV_TAKEOFF, (math.nan, math.nan, 3.0)),
+               cm.Waypoint(1, cm.NAV_WAYPOINT, (5.0, 0.0, 3.0)), cm.Waypoint(2, cm.NAV_LAND, None)]  # fmt: skip
+    flight = fly(
+        [(0.2, lambda c: c.set_mission(mission)), (0.3, lambda c: c.mission_start())],
+        until_s=12.0,
+    )
+    _, pos, mode, armed, _ = flight.samples[-1]
+    assert armed and mode == cm.MODE_MISSION
+    assert pos[2] > 2.0 and pos[0] > 1.0  # took off and is on its way to item 1
+    c.mission = tuple(mission)
+    assert c.mission_start(5) == cm.Outcome(False, "Mission start denied: item 5 does not exist")
+
+
+def test_land_start_flies_the_missions_landing_or_lands_here() -> None:
+    """MAV_CMD_DO_LAND_START (MAVProxy's `land`): the mission's landing item when it has one, else
+    AUTO.LAND where the vehicle is."""
+    w = cm.Waypoint
+    assert cm.landing_start([w(0, cm.NAV_TAKEOFF, None), w(1, cm.NAV_WAYPOINT, (1.0, 0.0, 3.0))]) is None
+    assert cm.landing_start([w(0, cm.NAV_WAYPOINT, (1.0, 0.0, 3.0)), w(1, cm.NAV_LAND, None)]) == 1
+    square = [w(0, cm.NAV_TAKEOFF, (math.nan, math.nan, 3.0)), w(1, cm.NAV_WAYPOINT, (8.0, 0.0, 3.0)),
+              w(2, cm.NAV_WAYPOINT, (8.0, 8.0, 3.0)), w(3, cm.NAV_LAND, (8.0, 8.0, 0.0))]  # fmt: skip
+    here = fly(
+        [(0.2, lambda c: c.arm()), (0.5, lambda c: c.takeoff()), (8.0, lambda c: c.land_start())],
+        until_s=20.0,
+    )
+    assert here.at(14.0)[2] == cm.MODE_LAND
+    jump = fly(
+        [(0.2, lambda c: c.set_mission(square)), (0.2, lambda c: c.arm()), (0.5, lambda c: c.takeoff()),
+         (8.0, lambda c: c.land_start())],
+        until_s=30.0,
+    )  # fmt: skip
+    _, pos, mode, _, _ = jump.samples[-1]
+    assert mode == cm.MODE_MISSION and math.hypot(pos[0] - 8.0, pos[1] - 8.0) < 0.5 and pos[2] < 0.3
+    assert ("reached", 3) in jump.events and ("reached", 1) not in jump.events

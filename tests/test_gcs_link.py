@@ -7,6 +7,7 @@ sleep; every wait has a deadline, and a deadline passed is a failure.
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
 import shutil
@@ -472,3 +473,53 @@ def test_mavproxy_sees_the_vehicle_its_mode_and_its_position(tmp_path: Path) -> 
     position = seen.recv_match(type="GLOBAL_POSITION_INT")
     assert position is not None
     assert abs(position.lat / 1e7 - HOME.lat_deg) < 1e-4 and abs(position.lon / 1e7 - HOME.lon_deg) < 1e-4
+
+
+def test_time_boot_ms_never_goes_back_across_an_auto_disarm_and_a_new_run(tmp_path: Path) -> None:
+    """Issue 23: after an auto-disarm ATTITUDE and LOCAL_POSITION_NED restarted time_boot_ms at 0 while
+    the other streams kept counting (MAVProxy: "Time has wrapped"). Flown: arm without taking off (the
+    COM_DISARM_PRFLT auto-disarm at 10 s), then the plant's run ends at 15 s and a new one starts (sim
+    time from 0 again). Every stream's time_boot_ms keeps counting, and they agree with each other."""
+    gcs = Gcs()
+    port = _free_port()
+    py = sys.executable
+    plant = subprocess.Popen(
+        [py, "-m", "quav_sitl", "--port", str(port), "--no-truth", "--scenario", "interactive", "--speed", "4",
+         "--duration", "15", "--repeat", "2"],
+        stdout=subprocess.DEVNULL, stderr=(tmp_path / "plant.log").open("w"),
+    )  # fmt: skip
+    controller = subprocess.Popen(
+        [py, "-m", "firmware_bridge", "--port", str(port), "--scenario", "interactive", "--no-telemetry",
+         "--gcs", gcs.url],
+        stdout=subprocess.DEVNULL, stderr=(tmp_path / "controller.log").open("w"),
+    )  # fmt: skip
+    try:
+        gcs.wait("HEARTBEAT", lambda m: m.system_status != mavlink.MAV_STATE_BOOT, timeout_s=60)
+        assert gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == mavlink.MAV_RESULT_ACCEPTED
+        stamped: list[tuple[str, int]] = []
+        texts: list[str] = []
+        deadline = time.monotonic() + 60
+        while plant.poll() is None and time.monotonic() < deadline:  # the plant ends after its 2nd run
+            for m in gcs.poll():
+                if m.get_type() == "STATUSTEXT":
+                    texts.append(m.text)
+                elif hasattr(m, "time_boot_ms"):
+                    stamped.append((m.get_type(), m.time_boot_ms))
+        assert plant.poll() == 0, (tmp_path / "plant.log").read_text()
+    finally:
+        for proc in (controller, plant):
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+        for proc in (controller, plant):
+            proc.wait(timeout=10)
+        gcs.close()
+    assert "Disarmed (no take-off)" in texts
+    runs = samples.logged_counts((tmp_path / "controller.log").read_text(), "counters")["runs"]
+    assert runs == 2  # the second run restarted sim time
+    assert {"ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"} <= {t for t, _ in stamped}
+    assert max(ms for _, ms in stamped) > 25_000  # both runs' sim time, counted on
+    for kind in {t for t, _ in stamped}:
+        series = [ms for t, ms in stamped if t == kind]
+        assert all(b >= a for a, b in itertools.pairwise(series)), (kind, series)
+    everything = [ms for _, ms in stamped]  # one clock: in arrival order, never back by more than 0.5 s
+    assert all(b >= a - 500 for a, b in itertools.pairwise(everything))

@@ -10,14 +10,18 @@ from __future__ import annotations
 import collections
 import math
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from pymavlink import mavwp
 from pymavlink.dialects.v20 import common as mavlink
 
-from firmware_bridge.gcs.mission import MissionItem, MissionItemRejected, MissionProtocol
+from firmware_bridge.gcs import mission_check
+from firmware_bridge.gcs.mission import RESULT_NAMES, MissionItem, MissionItemRejected, MissionProtocol
+from quav_sitl.contracts import frames
 
 VEHICLE = (1, 1)
 QGC = (255, 190)
@@ -759,3 +763,129 @@ def test_random_message_sequences_never_raise_nor_corrupt_the_mission(data: Any)
     assert vehicle.mission == (recorder.missions[-1] if recorder.missions else ())
     TOTALS.update(vehicle.counters)
     TOTALS["missions_of_2_or_more"] += sum(len(m) >= 2 for m in recorder.missions)
+
+
+# ------------------------------------------------------------------ feasibility on upload (issue 23)
+
+HOME = frames.ZURICH
+SQUARE = Path(__file__).resolve().parents[1] / "examples" / "missions" / "square.waypoints"
+
+
+def _checked_vehicle(recorder: Recorder, *, first_max_m: float = 900.0, between_max_m: float = 900.0) -> Gcs:
+    def check(items: tuple[MissionItem, ...]) -> mission_check.Refusal | None:
+        return mission_check.check(
+            items, home=HOME, home_enu_m=(0.0, 0.0, 0.0), first_max_m=first_max_m, between_max_m=between_max_m
+        ).refusal
+
+    return Gcs(MissionProtocol(system_id=1, on_mission=recorder, check=check))
+
+
+def _as_mavproxy_sends(path: Path) -> list[Any]:
+    """A QGC WPL 110 file as MAVProxy's `wp load` uploads it: read by pymavlink's loader (MAVProxy's), each
+    item sent as MISSION_ITEM_INT with x, y = int(degrees·1e7) (MAVProxy's wp_to_mission_item_int)."""
+    loader = mavwp.MAVWPLoader(target_system=VEHICLE[0], target_component=VEHICLE[1])
+    loader.load(str(path))
+    out = []
+    for i in range(loader.count()):
+        w = loader.wp(i)
+        located = w.command != mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH
+        x, y = (int(w.x * 1e7), int(w.y * 1e7)) if located else (int(w.x), int(w.y))
+        out.append(mavlink.MAVLink_mission_item_int_message(
+            *VEHICLE, w.seq, w.frame, w.command, w.current, w.autocontinue, w.param1, w.param2, w.param3,
+            w.param4, x, y, w.z, 0,
+        ))  # fmt: skip
+    return out
+
+
+def _at(seq: int, east: float, north: float, up: float, **kw: Any) -> Any:
+    p = frames.enu_to_geodetic(HOME, (east, north, 0.0))
+    return item_int(seq, p.lat_deg, p.lon_deg, up, **kw)
+
+
+def test_mavproxys_waypoint_file_is_accepted_and_its_home_line_is_not_flown(recorder: Recorder) -> None:
+    """examples/missions/square.waypoints, as `wp save` writes it: item 0 is the home line (current 1,
+    frame 0, AMSL 488 m). It is kept (a download gives it back, sequence numbers stay the file's) and
+    marked not to fly, with a note."""
+    gcs = _checked_vehicle(recorder)
+    items = _as_mavproxy_sends(SQUARE)
+    assert (items[0].seq, items[0].current, items[0].frame, items[0].z) == (0, 1, 0, 488.0)
+    ack, requested = gcs.upload(items)
+    assert (ack.type, requested, gcs.warnings) == (mavlink.MAV_MISSION_ACCEPTED, list(range(7)), [])
+    (mission,) = recorder.missions
+    verdict = mission_check.check(mission, home=HOME, home_enu_m=(0.0, 0.0, 0.0), first_max_m=900.0,
+                                  between_max_m=900.0)  # fmt: skip
+    assert verdict == mission_check.Feasibility(
+        None,
+        frozenset({0}),
+        ("Mission item 0 is a home placeholder (a QGC WPL file's home line): it is not flown",),
+    )
+    assert [i.seq for i in gcs.download()] == list(range(7))
+
+
+def test_a_home_line_at_altitude_0_is_a_placeholder_but_a_real_item_there_is_below_home(
+    recorder: Recorder,
+) -> None:
+    """MAVProxy's usual file shape with home at altitude 0 in the global frame (the issue's mission, which
+    PX4 would fly to the ground): skipped as the placeholder it is. The same item without the home line's
+    current flag is a waypoint 488 m below home: refused."""
+    gcs = _checked_vehicle(recorder)
+    home_line = item_int(0, HOME.lat_deg, HOME.lon_deg, 0.0, frame=mavlink.MAV_FRAME_GLOBAL_INT)
+    assert home_line.current == 1
+    ack, _ = gcs.upload([home_line, _at(1, 0.0, 10.0, 3.0)])
+    assert ack.type == mavlink.MAV_MISSION_ACCEPTED and gcs.warnings == []
+    old = gcs.vehicle.mission
+    recorder.missions.clear()
+    real = mavlink.MAVLink_mission_item_int_message(
+        *VEHICLE, 0, mavlink.MAV_FRAME_GLOBAL_INT, mavlink.MAV_CMD_NAV_WAYPOINT, 0, 1, 0.0, 0.5, 0.0, NAN,
+        home_line.x, home_line.y, 0.0, 0,
+    )  # fmt: skip
+    assert_rejected(gcs, [real, _at(1, 0.0, 10.0, 3.0)], mavlink.MAV_MISSION_INVALID_PARAM7,
+                    "Mission upload failed: item 0 is below home: 0 m AMSL, home is at 488.0 m AMSL", old,
+                    recorder)  # fmt: skip
+
+
+def test_qgroundcontrols_plan_is_accepted_as_it_is(recorder: Recorder) -> None:
+    """QGroundControl uploads a plan to PX4 without a home item: a take-off, waypoints in the relative
+    frame (MISSION_ITEM_INT frame 6), a return in MAV_FRAME_MISSION. MAVSDK's first item carries
+    current = 1 in frame 6: a real waypoint, never a placeholder."""
+    gcs = _checked_vehicle(recorder)
+    takeoff = item_int(0, 0.0, 0.0, 3.0, command=mavlink.MAV_CMD_NAV_TAKEOFF, x=0, y=0)
+    rtl = mavlink.MAVLink_mission_item_int_message(
+        *VEHICLE, 5, mavlink.MAV_FRAME_MISSION, mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, 0, 1, 0.0, 0.0, 0.0, 0.0,
+        0, 0, 0.0, 0,
+    )  # fmt: skip
+    corners = [_at(i + 1, e, n, 3.0) for i, (e, n) in enumerate([(0, 10), (10, 10), (10, 0), (0, 0)])]
+    ack, _ = gcs.upload([takeoff, *corners, rtl])
+    assert ack.type == mavlink.MAV_MISSION_ACCEPTED and gcs.warnings == []
+    first = _at(0, 0.0, 10.0, 3.0)
+    assert first.current == 1 and not mission_check.is_home_placeholder(MissionItem.from_message(first))
+
+
+@pytest.mark.parametrize(
+    ("items", "result", "warning"),
+    [
+        ([(0, 10, 3.0), (10, 10, -5.0)], mavlink.MAV_MISSION_INVALID_PARAM7,
+         "item 1 is below home: -5 m above home, home is at 488.0 m AMSL"),
+        ([(0, 1000, 3.0)], mavlink.MAV_MISSION_INVALID_PARAM5_X,
+         "item 0 is 1000 m from home, more than MIS_DIST_1WP (900 m)"),
+        ([(0, 480, 3.0), (0, -470, 3.0)], mavlink.MAV_MISSION_INVALID_PARAM5_X,
+         "item 1 is 950 m from item 0, more than MIS_DIST_WPS (900 m)"),
+    ],
+)  # fmt: skip
+def test_an_infeasible_mission_is_refused_with_the_item_and_why_and_the_old_one_stays(
+    recorder: Recorder, items: list[tuple[float, float, float]], result: int, warning: str
+) -> None:
+    gcs = _checked_vehicle(recorder)
+    ack, _ = gcs.upload(four_waypoints())
+    assert ack.type == mavlink.MAV_MISSION_ACCEPTED
+    old = gcs.vehicle.mission
+    recorder.missions.clear()
+    upload = [_at(i, e, n, up) for i, (e, n, up) in enumerate(items)]
+    assert_rejected(gcs, upload, result, f"Mission upload failed: {warning}", old, recorder)
+    assert gcs.vehicle.counters[f"upload_failed_{RESULT_NAMES[result]}"] == 1
+
+
+def test_distance_limits_of_zero_are_off(recorder: Recorder) -> None:
+    gcs = _checked_vehicle(recorder, first_max_m=0.0, between_max_m=0.0)
+    ack, _ = gcs.upload([_at(0, 0.0, 1000.0, 3.0), _at(1, 0.0, -1000.0, 3.0)])
+    assert ack.type == mavlink.MAV_MISSION_ACCEPTED and gcs.warnings == []

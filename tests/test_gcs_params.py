@@ -156,7 +156,7 @@ def test_every_numeric_gain_field_is_a_parameter_and_strings_are_not() -> None:
                 assert (f.name, None) in exposed, f.name
         assert all(p.name.startswith(prefix) for p in PARAMS if p.source == prefix[:3].lower())
     assert {"SMC_C1", "SMC_LAM1_X", "SMC_LAM2_Z", "PID_RATE_I_MAX", "SE3_KRI_Y", "SE3_MASS"} <= names
-    assert len(PARAMS) == 17 + 3 + 23 + 37 + 25
+    assert len(PARAMS) == 19 + 3 + 23 + 37 + 25
 
 
 def test_px4_settings_names_and_identity() -> None:

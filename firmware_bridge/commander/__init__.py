@@ -58,10 +58,17 @@ from firmware_bridge.commander.plans import (
     rtl_plan,
     takeoff_plan,
 )
-from firmware_bridge.commander.requests import ACCEPTED, CommanderRequests, Outcome
+from firmware_bridge.commander.requests import (
+    ACCEPTED,
+    ARMING_MODES,
+    CommanderRequests,
+    Outcome,
+    landing_start,
+)
 
 __all__ = [
     "ACCEPTED",
+    "ARMING_MODES",
     "BATTERY_PERIOD_TICKS",
     "BATTERY_RESISTANCE_OHM",
     "DESCENT_BELOW_GROUND_M",
@@ -94,6 +101,7 @@ __all__ = [
     "SetpointFollower",
     "Waypoint",
     "land_plan",
+    "landing_start",
     "mission_plan",
     "rtl_plan",
     "takeoff_plan",

@@ -68,6 +68,7 @@ class Commander(CommanderRequests):
         self._pending: list[tuple[str, Any]] = []  # requests to apply at the next tick, in order
         self._landed_since_s: float | None = None
         self._armed_ground_since_s: float | None = None
+        self._flown_since_arming = False  # airborne since the last arming: a landing, not a "no take-off"
         self._t_s = 0.0
         self._pos: Vec3 = (0.0, 0.0, 0.0)
         self._yaw = 0.0
@@ -126,6 +127,7 @@ class Commander(CommanderRequests):
         self.mode_by_gcs = False
         self.mission_current = 0
         self._landed_since_s = self._armed_ground_since_s = None
+        self._flown_since_arming = False
         self._pos, self._yaw = pos, yaw
         if self.battery is not None:
             self.battery.reset()
@@ -153,6 +155,8 @@ class Commander(CommanderRequests):
             landed = True
         else:
             landed = self.detector.update(t_s, pos, vel, low_thrust=low)
+        if self.armed and not landed:
+            self._flown_since_arming = True
         if landed and not was_landed:
             self._on_touchdown()
         self._disarm_timers(t_s, landed)
@@ -179,12 +183,21 @@ class Commander(CommanderRequests):
                 self._disarm("landed")
             return
         if self.idle:
-            if self._armed_ground_since_s is None:
+            if self._flown_since_arming:  # landed after a flight, not at the end of a planned descent
+                self._landed_since_s = t_s  # (a hold brought down to the ground): COM_DISARM_LAND
+            elif self._armed_ground_since_s is None:
                 self._armed_ground_since_s = t_s
             elif t_s - self._armed_ground_since_s >= self.settings.disarm_preflight_s:
                 self._disarm("no take-off")
         else:
             self._armed_ground_since_s = None
+
+    @property
+    def mission_finished(self) -> bool:
+        """Flying AUTO.MISSION and its plan is done: every item reached or given up, the last leg over
+        (MISSION_CURRENT's MISSION_STATE_COMPLETE, which MAVSDK's mission progress waits for)."""
+        plan = self.plan
+        return self.mode == MODE_MISSION and plan is not None and not plan.pending and self._t_s >= plan.end_s
 
     @property
     def descending(self) -> bool:
@@ -243,6 +256,7 @@ class Commander(CommanderRequests):
             self.armed = True
             self.home_enu_m = (pos[0], pos[1], 0.0)
             self._armed_ground_since_s = None
+            self._flown_since_arming = False
             if self.mode == MODE_MISSION and self.mission:
                 self._fly_mission(self.mission_current)
             elif self.mode == MODE_TAKEOFF:

@@ -1,10 +1,10 @@
 """The commander's requests: checked at once against the last tick's state, applied at the next tick.
 
 `CommanderRequests` is the base of `firmware_bridge.commander.core.Commander`: the request methods a ground
-station or a Python script calls between ticks (`arm`, `takeoff`, `land`, `return_to_launch`, `hold`,
-`start_mission`, `offboard`, `set_mode`, …). Each answers an `Outcome` (accepted, or refused with the
-reason, for the COMMAND_ACK and a STATUSTEXT) and queues what it accepts; `Commander.step` applies the
-queue on the next tick, planning it from that tick's sim time and estimate.
+station or a Python script calls between ticks (`arm`, `takeoff`, `land`, `land_start`, `return_to_launch`,
+`hold`, `start_mission`, `mission_start`, `offboard`, `set_mode`, …). Each answers an `Outcome`
+(accepted, or refused with the reason, for the COMMAND_ACK and a STATUSTEXT) and queues what it accepts;
+`Commander.step` applies the queue on the next tick, planning it from that tick's sim time and estimate.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from firmware_bridge.commander.modes import (
     MODE_TAKEOFF,
     MODES,
 )
-from firmware_bridge.commander.plans import Plan, Setpoint, SetpointFollower, Waypoint
+from firmware_bridge.commander.plans import NAV_LAND, Plan, Setpoint, SetpointFollower, Waypoint
 from firmware_bridge.control.protocol import ReferencePoint, Vec3
 from firmware_bridge.settings import FlightSettings
 
@@ -38,6 +38,7 @@ class Outcome:
 
 
 ACCEPTED = Outcome(True)
+ARMING_MODES = (MODE_LOITER, MODE_TAKEOFF, MODE_MISSION, MODE_OFFBOARD)  # the modes the vehicle arms in
 
 
 class CommanderRequests:
@@ -66,8 +67,12 @@ class CommanderRequests:
             return ACCEPTED
         if not self.landed and not force:
             return Outcome(False, "Arming denied: the vehicle is not on the ground")
-        if self.mode not in (MODE_LOITER, MODE_MISSION, MODE_TAKEOFF, MODE_OFFBOARD):
-            return Outcome(False, f"Arming denied: not in {self.mode}")
+        if self.mode not in ARMING_MODES:
+            return Outcome(
+                False,
+                f"Arming denied: the vehicle does not arm in {self.mode} "
+                f"(select {', '.join(ARMING_MODES[:-1])} or {ARMING_MODES[-1]} first)",
+            )
         if self.mode == MODE_MISSION and not self.mission:
             return Outcome(False, "Arming denied: no mission")
         return self._request("arm", None)
@@ -108,6 +113,33 @@ class CommanderRequests:
         if first is not None and not 0 <= first < len(self.mission):
             return Outcome(False, f"Mission denied: item {first} does not exist")
         return self._request("mission", self.mission_current if first is None else first)
+
+    def mission_start(self, first: int | None = None) -> Outcome:
+        """MAV_CMD_MISSION_START: fly the mission from item ``first`` (None: the current one). Disarmed on
+        the ground, it selects AUTO.MISSION and arms, as PX4's commander does; refused with the reason
+        when there is no mission or the vehicle cannot arm."""
+        if not self.mission:
+            return Outcome(False, "Mission start denied: no mission uploaded")
+        if first is not None and not 0 <= first < len(self.mission):
+            return Outcome(False, f"Mission start denied: item {first} does not exist")
+        if self.armed:
+            return self.start_mission(first)
+        if not self.landed:
+            return Outcome(False, "Mission start denied: the vehicle is not on the ground")
+        if first is not None:
+            self.mission_current = first
+        self._request("select", MODE_MISSION)
+        return self._request("arm", None)
+
+    def land_start(self) -> Outcome:
+        """MAV_CMD_DO_LAND_START: fly the mission's landing sequence if it has one (from the item that
+        starts it, `landing_start`), else land at the current position (AUTO.LAND)."""
+        if not self.armed:
+            return Outcome(False, "Land denied: the vehicle is disarmed")
+        start = landing_start(self.mission)
+        if start is None:
+            return self.land()
+        return self._request("mission", start)
 
     def offboard(self) -> Outcome:
         if self.follower is None:
@@ -179,3 +211,12 @@ class CommanderRequests:
     def _request(self, kind: str, arg: Any) -> Outcome:
         self._pending.append((kind, arg))
         return ACCEPTED
+
+
+def landing_start(mission: Sequence[Waypoint]) -> int | None:
+    """The index of a mission's landing sequence (where DO_LAND_START jumps to): its last NAV_LAND item,
+    flown as the mission flies it (to the item's position at the current height, then down); None when
+    the mission has no landing. PX4 jumps to a DO_LAND_START marker item, or to the landing item when
+    there is none; this vehicle takes no marker items, so the landing item marks the sequence."""
+    lands = [i for i, w in enumerate(mission) if w.command == NAV_LAND]
+    return lands[-1] if lands else None

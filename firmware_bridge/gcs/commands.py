@@ -110,6 +110,7 @@ class Commands:
             mavlink.MAV_CMD_NAV_LAND: lambda r: outcome(c.land()),
             mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH: lambda r: outcome(c.return_to_launch()),
             mavlink.MAV_CMD_MISSION_START: self._mission_start,
+            mavlink.MAV_CMD_DO_LAND_START: self._land_start,
             mavlink.MAV_CMD_DO_SET_MODE: self._set_mode,
             mavlink.MAV_CMD_DO_SET_MISSION_CURRENT: self._set_mission_current,
             mavlink.MAV_CMD_REQUEST_MESSAGE: self._request_message,
@@ -155,12 +156,27 @@ class Commands:
         return outcome(self.commander.takeoff(height))
 
     def _mission_start(self, r: Request) -> CommandResult:
+        """MISSION_START (param1: the first item, -1 or 0 for the current one): disarmed on the ground,
+        the vehicle arms and flies, as PX4's commander does; no mission: DENIED; cannot arm or fly now:
+        TEMPORARILY_REJECTED, each with the reason."""
         c = self.commander
         first = _whole(r.params[0])
         first = first if first is not None and first > 0 else None
-        if not c.armed:
-            return outcome(c.set_mode(cmdr.MODE_MISSION))
-        return outcome(c.start_mission(first))
+        if not c.armed and not self.plant_live(r.now):
+            return CommandResult(
+                mavlink.MAV_RESULT_TEMPORARILY_REJECTED, "Mission start denied: no sensor data from the plant"
+            )
+        done = c.mission_start(first)
+        if done.accepted:
+            return ACCEPTED
+        no_mission = not c.mission or (first is not None and first >= len(c.mission))
+        result = mavlink.MAV_RESULT_DENIED if no_mission else mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+        return CommandResult(result, done.reason)
+
+    def _land_start(self, r: Request) -> CommandResult:
+        """DO_LAND_START: the mission's landing sequence if it has one, else land here (PX4's navigator
+        jumps to the mission's landing; MAVProxy's `land` sends this command)."""
+        return outcome(self.commander.land_start())
 
     def _set_mode(self, r: Request) -> CommandResult:
         main, sub = _whole(r.params[1]), _whole(r.params[2])

@@ -8,7 +8,7 @@ what the link knows (link lost, plant live, bad frames) is passed in.
 Identity (docs/design.md §5): HEARTBEAT as a PX4 quadrotor (autopilot PX4, PX4's custom-mode encoding,
 `firmware_bridge.gcs.px4`). Frames: the commander works in ENU/FLU; every conversion to MAVLink's
 NED/FRD is done with `quav_sitl.contracts.frames`. ``time_boot_ms`` is sim time, as in PX4's lockstep
-SITL.
+SITL, kept monotonic for the life of the process by `BootTime` (the station's one clock for every stream).
 """
 
 from __future__ import annotations
@@ -62,21 +62,24 @@ def build(
     link_lost: bool,
     plant_live: bool,
     bad_frames: int,
+    time_boot_ms: int | None = None,
 ) -> Any:
-    """The message ``msg_id`` from the firmware's latest state, or None if the vehicle has none."""
+    """The message ``msg_id`` from the firmware's latest state, or None if the vehicle has none.
+    ``time_boot_ms``: the process's boot time (`BootTime`; None: the flight's sim time)."""
     fw = firmware
+    tb = time_boot_ms
     if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
         return heartbeat(fw, link_lost=link_lost)
     if msg_id == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
         return sys_status(fw, plant_live=plant_live, bad_frames=bad_frames)
     if msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
-        return attitude(fw)
+        return attitude(fw, time_boot_ms=tb)
     if msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-        return local_position_ned(fw)
+        return local_position_ned(fw, time_boot_ms=tb)
     if msg_id == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
-        return global_position_int(fw, home=home)
+        return global_position_int(fw, home=home, time_boot_ms=tb)
     if msg_id == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
-        return home_position(fw, home=home)
+        return home_position(fw, home=home, time_boot_ms=tb)
     if msg_id == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
         return extended_sys_state(fw)
     if msg_id == mavlink.MAVLINK_MSG_ID_VFR_HUD:
@@ -104,8 +107,33 @@ def heading_cdeg(state: Any) -> int:
     return round(math.degrees(yaw_ned) % 360.0 * 100) % 36000
 
 
-def _time_boot_ms(state: Any) -> int:
+def _time_boot_ms(state: Any, given: int | None = None) -> int:
+    if given is not None:
+        return given & 0xFFFFFFFF
     return 0 if state is None else int(state.t_s * 1000) & 0xFFFFFFFF
+
+
+class BootTime:
+    """``time_boot_ms`` for the life of the process: the flight's sim time (as PX4's lockstep SITL), moved
+    on at every restart of that time (a new run, a controller that joined a run) so that it never goes
+    back. Every stream takes it from here, so they all agree (MAVProxy warns "Time has wrapped" when one
+    goes back 30 s)."""
+
+    def __init__(self) -> None:
+        self._offset_ms = 0
+        self._last_flight_ms: int | None = None
+        self.ms = 0  # the last value handed out
+
+    def update(self, flight_t_s: float | None) -> int:
+        """The boot time at the flight time ``flight_t_s`` (None: no state yet, the last value)."""
+        if flight_t_s is None:
+            return self.ms
+        t = int(flight_t_s * 1000)
+        if self._last_flight_ms is not None and t < self._last_flight_ms:  # sim time restarted
+            self._offset_ms = self.ms - t
+        self._last_flight_ms = t
+        self.ms = max(self.ms, self._offset_ms + t)
+        return self.ms
 
 
 def _pos_enu_m(state: Any) -> tuple[float, float, float]:
@@ -169,39 +197,42 @@ def sys_status(firmware: Any, *, plant_live: bool, bad_frames: int) -> Any:
     )  # fmt: skip
 
 
-def attitude(firmware: Any) -> Any:
+def attitude(firmware: Any, *, time_boot_ms: int | None = None) -> Any:
     state = firmware.last_state
     roll, pitch, yaw = frames.euler_enu_flu_to_ned_frd(euler_rad(state))
     rates = _ZERO if state is None else frames.flu_to_frd(state.rates_flu_rad_s)
-    return mavlink.MAVLink_attitude_message(_time_boot_ms(state), roll, pitch, yaw, *rates)
+    return mavlink.MAVLink_attitude_message(_time_boot_ms(state, time_boot_ms), roll, pitch, yaw, *rates)
 
 
-def local_position_ned(firmware: Any) -> Any:
+def local_position_ned(firmware: Any, *, time_boot_ms: int | None = None) -> Any:
     state = firmware.last_state
     return mavlink.MAVLink_local_position_ned_message(
-        _time_boot_ms(state), *frames.enu_to_ned(_pos_enu_m(state)), *frames.enu_to_ned(_vel_enu_mps(state))
+        _time_boot_ms(state, time_boot_ms),
+        *frames.enu_to_ned(_pos_enu_m(state)),
+        *frames.enu_to_ned(_vel_enu_mps(state)),
     )
 
 
-def global_position_int(firmware: Any, *, home: frames.GeoPoint) -> Any:
+def global_position_int(firmware: Any, *, home: frames.GeoPoint, time_boot_ms: int | None = None) -> Any:
     state, c = firmware.last_state, firmware.commander
     pos = _pos_enu_m(state)
     geo = frames.enu_to_geodetic(home, pos)
     v_ned = frames.enu_to_ned(_vel_enu_mps(state))
     return mavlink.MAVLink_global_position_int_message(
-        _time_boot_ms(state), round(geo.lat_deg * 1e7), round(geo.lon_deg * 1e7), round(geo.alt_m * 1000),
+        _time_boot_ms(state, time_boot_ms), round(geo.lat_deg * 1e7), round(geo.lon_deg * 1e7),
+        round(geo.alt_m * 1000),
         round((pos[2] - c.home_enu_m[2]) * 1000), *(_clamp16(x * 100) for x in v_ned),
         heading_cdeg(state),
     )  # fmt: skip
 
 
-def home_position(firmware: Any, *, home: frames.GeoPoint) -> Any:
+def home_position(firmware: Any, *, home: frames.GeoPoint, time_boot_ms: int | None = None) -> Any:
     state, c = firmware.last_state, firmware.commander
     geo = frames.enu_to_geodetic(home, c.home_enu_m)
     return mavlink.MAVLink_home_position_message(
         round(geo.lat_deg * 1e7), round(geo.lon_deg * 1e7), round(geo.alt_m * 1000),
         *frames.enu_to_ned(c.home_enu_m), [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,
-        int(_time_boot_ms(state)) * 1000,
+        int(_time_boot_ms(state, time_boot_ms)) * 1000,
     )  # fmt: skip
 
 
@@ -260,6 +291,8 @@ def mission_current(firmware: Any) -> Any:
     total = len(c.mission)
     if not total:
         state_code = mavlink.MISSION_STATE_NO_MISSION
+    elif c.mission_finished:
+        state_code = mavlink.MISSION_STATE_COMPLETE
     elif c.mode == cmdr.MODE_MISSION and c.armed:
         state_code = mavlink.MISSION_STATE_ACTIVE
     else:

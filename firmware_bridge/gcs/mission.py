@@ -13,7 +13,9 @@ What a ground station sees, following PX4's ``mavlink_mission.cpp``:
   one (PX4's second dataman slot). A repeat of the previous item is ignored and the expected item asked
   for again; any other sequence number, an unsupported command (NAV_WAYPOINT, NAV_RETURN_TO_LAUNCH,
   NAV_LAND and NAV_TAKEOFF are supported), an unsupported frame, an invalid position or too many items
-  end the transfer with the matching MAV_MISSION_RESULT and a warning; the old mission stays. A
+  end the transfer with the matching MAV_MISSION_RESULT and a warning; the old mission stays. So does
+  a complete upload that the ``check`` callback refuses (feasibility, `mission_check`: below home,
+  beyond MIS_DIST_1WP / MIS_DIST_WPS), with the result and reason it gives. A
   request unanswered for ``timeout_s`` is sent again; after ``max_retries`` the transfer ends with
   MISSION_ACK(OPERATION_CANCELLED). MISSION_COUNT 0 clears the mission. A new MISSION_COUNT from the
   same partner restarts the upload; a MISSION_ACK that is not ACCEPTED from the partner cancels it.
@@ -52,6 +54,8 @@ from collections.abc import Callable
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
+
+from firmware_bridge.gcs.mission_check import Refusal
 
 # the item rules and the transfer bookkeeping live in mission_items / mission_transfer; every name this
 # module had stays importable from here
@@ -104,6 +108,7 @@ class MissionProtocol(MissionTransfers):
         max_retries: int = 5,
         on_mission: Callable[[tuple[MissionItem, ...]], None] | None = None,
         on_set_current: Callable[[int], bool] | None = None,
+        check: Callable[[tuple[MissionItem, ...]], Refusal | None] | None = None,
     ) -> None:
         if not 1 <= system_id <= 255:
             raise ValueError(f"system_id must be in 1..255, got {system_id}")
@@ -122,6 +127,7 @@ class MissionProtocol(MissionTransfers):
         self.max_retries = max_retries
         self.on_mission = on_mission
         self.on_set_current = on_set_current
+        self.check = check  # feasibility of a complete upload (`mission_check`): a refusal, or None
         self.mission: tuple[MissionItem, ...] = ()
         self.counters: collections.Counter[str] = collections.Counter()
         self._transfer: _Upload | _Download | None = None
@@ -256,6 +262,10 @@ class MissionProtocol(MissionTransfers):
         if len(up.items) < up.count:
             up.last_sent_s = now_s
             out.replies.append(self._request(src, len(up.items)))
+            return
+        refusal = self.check(tuple(up.items)) if self.check is not None else None
+        if refusal is not None:
+            self._fail_upload(refusal.result, refusal.reason, out)
             return
         self._transfer = None
         self.counters["upload_ok"] += 1

@@ -88,6 +88,7 @@ class MissionItem:
     param3: float
     param4: float  # yaw, deg (NaN: keep)
     autocontinue: bool
+    current: bool = False  # as received (a QGC WPL file's home line has it; `mission_check`)
 
     @property
     def has_position(self) -> bool:
@@ -145,6 +146,7 @@ class MissionItem:
             param3=float(msg.param3),
             param4=float(msg.param4),
             autocontinue=bool(msg.autocontinue),
+            current=bool(msg.current),
         )
 
     def to_message(

@@ -122,6 +122,8 @@ _SETTINGS: tuple[tuple[str, str, ParamKind, float, float, str], ...] = (
     ("BAT1_N_CELLS", "battery_cells", "int32", 1, 16, "battery cells in series"),
     ("BAT1_V_CHARGED", "battery_v_charged", "real32", 3.0, 5.0, "cell voltage when full, V"),
     ("BAT1_V_EMPTY", "battery_v_empty", "real32", 2.5, 4.5, "cell voltage when empty, V"),
+    ("MIS_DIST_1WP", "mission_first_wp_max_m", "real32", 0.0, 1e4, "first item from home, at most m; 0: off"),
+    ("MIS_DIST_WPS", "mission_between_wps_max_m", "real32", 0.0, 1e4, "items apart, at most m; 0: off"),
 )
 _ENUMS: Mapping[str, Mapping[int, str]] = MappingProxyType(
     {"COM_OBL_ACT": OFFBOARD_LOSS_ACTIONS, "NAV_DLL_ACT": DATALINK_LOSS_ACTIONS}

@@ -22,7 +22,7 @@ per-vehicle state. Each job is in its own module, pure but for the state it is h
 Identity (docs/design.md §5): HEARTBEAT at 1 Hz as a PX4 quadrotor (autopilot PX4, PX4's custom-mode
 encoding, `firmware_bridge.gcs.px4`), sysid v, compid 1. Frames: the commander works in ENU/FLU; every
 conversion to MAVLink's NED/FRD is done with `quav_sitl.contracts.frames`. ``time_boot_ms`` is sim time, as in
-PX4's lockstep SITL.
+PX4's lockstep SITL, never going back for the life of the process (`messages.BootTime`).
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink
 
 from firmware_bridge import commander as cmdr
-from firmware_bridge.gcs import alerts, commands, messages, rates, setpoints
+from firmware_bridge.gcs import alerts, commands, messages, mission_check, rates, setpoints
 from firmware_bridge.gcs.alerts import SEVERITY, STATUSTEXT_LEN
 from firmware_bridge.gcs.commands import FORCE_MAGIC, Commands
 from firmware_bridge.gcs.failsafe import Failsafes
@@ -114,7 +114,10 @@ class GroundStation:
             system_id=self.system_id,
             on_mission=self._on_mission,
             on_set_current=self.commander.set_mission_current,
+            check=self._check_mission,
         )
+        self._mission_notes: list[str] = []  # what the last accepted upload's check noted (INFO texts)
+        self.boot_time = messages.BootTime()  # time_boot_ms of every stream, monotonic
         self.counters: collections.Counter[str] = collections.Counter()
         now = clock()
         self.buckets = [rates.buckets(now) for _ in self.links.urls]
@@ -134,7 +137,7 @@ class GroundStation:
         self._param_queue: list[tuple[int, int]] = []  # (link, index) still to send for a LIST
         self._plant_seen_s: float | None = None
         self._last_tick = -1
-        self._last_mission_current: tuple[int, int] | None = None
+        self._last_mission_current: tuple[int, int, bool] | None = None
         self._next_flush_s = now + 1.0
         self._warned: set[str] = set()
 
@@ -221,6 +224,8 @@ class GroundStation:
             replies, warnings = self.mission.handle(msg, now_s=now)
             self._send_all(replies, now, link=link)
             self._texts(warnings, "warning", now)
+            notes, self._mission_notes = self._mission_notes, []
+            self._texts(notes, "info", now)
         elif msg_id in (
             mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED,
             mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT,
@@ -258,8 +263,29 @@ class GroundStation:
         self.failsafes.setpoint(decoded, now)
         self.counters["setpoints"] += 1
 
+    def _feasibility(self, items: tuple[MissionItem, ...]) -> mission_check.Feasibility:
+        s = self.commander.settings
+        return mission_check.check(
+            items, home=self.home, home_enu_m=self.commander.home_enu_m,
+            first_max_m=s.mission_first_wp_max_m, between_max_m=s.mission_between_wps_max_m,
+        )  # fmt: skip
+
+    def _check_mission(self, items: tuple[MissionItem, ...]) -> mission_check.Refusal | None:
+        verdict = self._feasibility(items)
+        if verdict.refusal is None:
+            self._mission_notes.extend(verdict.notes)
+        else:
+            self.counters["mission_infeasible"] += 1
+        return verdict.refusal
+
     def _on_mission(self, items: tuple[MissionItem, ...]) -> None:
-        self.commander.set_mission(setpoints.waypoints(items, home=self.home))
+        skipped = self._feasibility(items).skipped  # a home placeholder stays, not flown
+        waypoints = setpoints.waypoints(items, home=self.home)
+        self.commander.set_mission(
+            [cmdr.Waypoint(w.seq, w.command, None) if w.seq in skipped else w for w in waypoints]
+        )
+        if 0 in skipped and len(waypoints) > 1:
+            self.commander.mission_current = 1  # as ArduPilot: the first item after home is current
 
     def _plant_live(self, now: float) -> bool:
         return self._plant_seen_s is not None and now - self._plant_seen_s < PLANT_STALE_S
@@ -275,7 +301,7 @@ class GroundStation:
             elif kind == "text":
                 severity, text = arg
                 self._text(text, severity, now)
-        current = (c.mission_current, len(c.mission))
+        current = (c.mission_current, len(c.mission), c.mission_finished)
         if current != self._last_mission_current:
             self._last_mission_current = current
             self.links.send(self._build(mavlink.MAVLINK_MSG_ID_MISSION_CURRENT, now), now)
@@ -324,6 +350,7 @@ class GroundStation:
 
     def _build(self, msg_id: int, now: float) -> Any:
         """The message ``msg_id`` from the firmware's latest state, or None if the vehicle has none."""
+        state = self.firmware.last_state
         return messages.build(
             msg_id,
             self.firmware,
@@ -332,6 +359,7 @@ class GroundStation:
             link_lost=self.failsafes.link_lost,
             plant_live=self._plant_live(now),
             bad_frames=self.links.counters["rejected_bad_frame"],
+            time_boot_ms=self.boot_time.update(None if state is None else state.t_s),
         )
 
     def _send_all(self, outgoing: Iterable[Any], now: float, *, link: int | None = None) -> None:
