@@ -87,3 +87,12 @@ def test_the_quick_start_runs_as_written_for_a_bounded_time(tmp_path: Path) -> N
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "quav up: the stack is ready" in proc.stdout
     assert "every plant has flown its run" in proc.stderr
+
+
+def test_the_readme_names_every_shipped_scenario_vehicle_gains_and_noise_file() -> None:
+    table = README[README.index("### Scenarios and parameter files") :]
+    rows = {line.split("|")[1].strip(): line for line in table.splitlines() if line.startswith("| ")}
+    data = ROOT / "quav_sitl" / "data"
+    for kind in ("scenarios", "vehicles", "gains", "noise"):
+        for path in sorted((data / kind).glob("*.toml")):
+            assert f"`{path.stem}`" in rows[kind], f"README's {kind} row leaves out {path.stem}"
