@@ -33,9 +33,7 @@ from firmware_bridge.estimation import (
 )
 from quav_sitl.contracts.frames import (
     ZURICH,
-    GeoPoint,
     euler_to_quat,
-    geodetic_to_enu,
     quat_conjugate,
     quat_multiply,
     quat_rotate,
@@ -360,55 +358,6 @@ def test_hover_on_the_plant_with_realistic_noise(calibrated: bool) -> None:
         assert abs(err.tilt_deg - floor_deg) < 0.6
         assert err.yaw_deg < 2.2 * floor_deg  # tilt error → heading error through the 63° inclination
     assert est.rejected_imu == 0 and est.rejected_gps == 0
-
-
-def _first_estimates(seed: int, times_s: tuple[float, ...]) -> list[tuple[float, float, float, float]]:
-    """`hover` on the plant (held still, realistic noise, seed ``seed``): at each of ``times_s`` after the
-    first fix, (horizontal, vertical) error of the estimate and of the last fix alone, metres."""
-    setup = load_setup("hover")
-    plant = Plant(setup, seed=seed)
-    volts = steady_voltage(plant.model, hover_speed(setup.vehicle, setup.scenario.mass.mass_at(0.0)))
-    command = RotorCommand(voltage_v=(volts,) * 4)
-    est = NavigationEstimator(home=ZURICH)
-    out: list[tuple[float, float, float, float]] = []
-    fix = (math.nan, math.nan)
-    for k in range(round(max(times_s) * 250) + 1):
-        est.update_imu(imu_input_from_sample(plant.sensors(), float32=True), DT)
-        tr = plant.truth()
-        if plant.gps_due:
-            gps = gps_input_from_sample(plant.gps())
-            est.update_gps(gps)
-            p = geodetic_to_enu(ZURICH, GeoPoint(gps.lat * 1e-7, gps.lon * 1e-7, gps.alt * 1e-3))
-            fix = (math.hypot(p[0] - tr.pos_enu_m[0], p[1] - tr.pos_enu_m[1]), abs(p[2] - tr.pos_enu_m[2]))
-        if any(k == round(t * 250) for t in times_s):
-            e = est.estimate().pos_enu_m
-            d = (e[0] - tr.pos_enu_m[0], e[1] - tr.pos_enu_m[1], e[2] - tr.pos_enu_m[2])
-            out.append((math.hypot(d[0], d[1]), abs(d[2]), *fix))
-        plant.advance_tick(command)
-    return out
-
-
-def test_the_first_estimates_are_within_the_sensors_accuracy() -> None:
-    """docs/design.md §5 (the start): the first fix starts the position, and nothing better than that one
-    fix exists on the first tick (the estimate is the fix: one GPS fix is 0.3 m a horizontal axis, 0.6 m
-    vertically). From then on the estimate must be the fixes and the barometer averaged, not the first fix
-    held: from the fourth fix (0.3 s) on, over 20 seeds, its RMS error is within one fix's stated accuracy
-    (eph = 0.3 m) horizontally and vertically, below what the latest fix alone gives, and by 1 s within
-    half of it. (It used to start 0.47 m off and stay there for about a second: the output's 0.5 s lag
-    held the first fix while the filter had already averaged five; RMS 0.38 m at 0.3 s.)"""
-    times = (0.0, 0.3, 0.5, 1.0, 2.0)
-    rows = np.array([_first_estimates(seed, times) for seed in range(1, 21)])  # seed, time, 4 errors
-    rms = np.sqrt(np.mean(rows**2, axis=0))  # time, (est h, est v, fix h, fix v)
-    print(
-        "RMS over seeds (est h, est v, last fix h, last fix v):", dict(zip(times, rms.round(3), strict=True))
-    )
-    eph_m = 0.3
-    assert rms[0, 0] == pytest.approx(rms[0, 2], abs=1e-3)  # the first tick: the first fix, horizontally
-    assert rms[0, 1] < rms[0, 3]  # vertically the fix and the tick's barometer sample, weighed
-    for i in range(1, len(times)):
-        assert rms[i, 0] < eph_m and rms[i, 1] < eph_m
-        assert rms[i, 0] < rms[i, 2] and rms[i, 1] < rms[i, 3]
-    assert rms[3, 0] < eph_m / 2 and rms[3, 1] < eph_m / 2
 
 
 @pytest.mark.parametrize("seed", [1, 2])

@@ -13,9 +13,7 @@ controller that differentiates its input (the SMC's eq. 59 differentiator) turns
 spikes — flown on the raw filter state, `sitl-time-varying` chattered at up to 25 rad/s. So the output
 position/velocity is propagated with the same input every tick and pulled towards the filter state
 with time constant ``output_tau_s`` (0.5 s; the idea of PX4 EKF2's output predictor): continuous, and
-no slower in the dynamics (the accelerometer drives both). A reset to GPS snaps the output too. For
-2·``output_tau_s`` after the first fix the position's lag is half the time since that fix, so the output
-starts on the filter's average of the first fixes rather than holding the first one (README.md).
+no slower in the dynamics (the accelerometer drives both). A reset to GPS snaps the output too.
 
 Start, also while airborne (docs/design.md §5): the first valid IMU sample sets the attitude from accel +
 mag (TRIAD); the first valid fix sets position (horizontal from GPS, height from GPS and the mean of
@@ -111,7 +109,6 @@ class NavigationEstimator:
         self._gps_vel_prev: Vec3 | None = None
         self._accel_ref: Vec3 = _ZERO3  # low-passed (GPS − accelerometer) acceleration, world
         self._dv_imu = [0.0, 0.0, 0.0]  # the accelerometer's velocity increment since the last fix
-        self._pos_init_us = 0  # when the first fix started the position filter (sim µs)
         self._out = [0.0] * 6  # the output position and velocity (smoothed filter state)
 
     @property
@@ -217,22 +214,17 @@ class NavigationEstimator:
             pos.update_baro(self._baro_alt)
         # the output: propagated with the same input, pulled towards the filter's state
         h = 0.5 * dt_s * dt_s
-        # for 2·output_tau_s after the first fix the lag is half the time since it, so the output is the
-        # filter's state averaged since then with weights growing in time (later states have fused more
-        # fixes): not the first fix held for a second while the filter has already averaged five
-        tau = min(p.output_tau_s, 0.5e-6 * max(0, self.t_us - self._pos_init_us))
-        k = dt_s / (tau + dt_s)
-        kv = dt_s / (p.output_tau_s + dt_s)
+        k = dt_s / (p.output_tau_s + dt_s)
         o, x, y, z = self._out, pos.x, pos.y, pos.z
         a = ux - x[2]
         pp, vv = o[0] + o[3] * dt_s + a * h, o[3] + a * dt_s
-        o[0], o[3] = pp + k * (x[0] - pp), vv + kv * (x[1] - vv)
+        o[0], o[3] = pp + k * (x[0] - pp), vv + k * (x[1] - vv)
         a = uy - y[2]
         pp, vv = o[1] + o[4] * dt_s + a * h, o[4] + a * dt_s
-        o[1], o[4] = pp + k * (y[0] - pp), vv + kv * (y[1] - vv)
+        o[1], o[4] = pp + k * (y[0] - pp), vv + k * (y[1] - vv)
         a = uz - z[2]
         pp, vv = o[2] + o[5] * dt_s + a * h, o[5] + a * dt_s
-        o[2], o[5] = pp + k * (z[0] - pp), vv + kv * (z[1] - vv)
+        o[2], o[5] = pp + k * (z[0] - pp), vv + k * (z[1] - vv)
 
     def _quasi_static(self, gyro: Vec3, accel: Vec3) -> bool:
         p = self.params
@@ -292,7 +284,6 @@ class NavigationEstimator:
                 z = (wb * (self._baro_sum / self._baro_n - pf.baro_offset_m) + wg * pos_enu[2]) / (wb + wg)
                 start, sigma_z = (pos_enu[0], pos_enu[1], z), math.sqrt(1.0 / (wb + wg))
             pf.initialise(start, vel, sigma_h_m=eph, sigma_v_m=sigma_z)
-            self._pos_init_us = t_us
             self._out = [*start, *vel]
             return
         if self._baro_alt is not None:
