@@ -1,14 +1,25 @@
-"""Benchmark: the default `quav train` wall time and forecast latency; prints one JSON object.
+"""Benchmark: the default `quav train` wall time, forecast latency and held-out skill; prints one JSON
+object.
 
-    python benchmarks/predictor.py [--data FILE ...] [--budget-s S] [--skip-train] [--iter N] [--keep DIR]
+    python benchmarks/predictor.py [--data FILE ...] [--heldout FILE ...] [--seeds K] [--budget-s S]
+                                   [--skip-train] [--report report.json] [--iter N] [--keep DIR]
 
 Without ``--data`` it trains on a synthetic dataset (`predictor_service.synthetic`: 10 flights of 60 s
-at 50 Hz), which stands in until `quav dataset` exists. ``train_wall_s`` is the wall time of
+at 50 Hz). ``train_wall_s`` is the wall time of
 ``quav train`` with its defaults (and ``--budget-s`` if given). Forecast latencies are measured on one
 thread with ``Predictor.forecast``: for the trained model (``forecast_ms_*``) and for the largest model
 within docs/design.md §8's bounds (hidden 64, 2 layers, lookback 100, 7 features: ``largest_*``), at batch 1
 (one vehicle) and batch 100. With ``--skip-train`` only the largest model is measured and the headline
 ``forecast_ms_*`` keys report it. ``--keep DIR`` keeps the training run (artifact, report, plots) there.
+With ``--report``, ``forecast_ms_*`` measure the model beside that report.
+
+Held-out skill (issue 19): ``heldout_rmse_ratio_to_persistence`` is the PSO-LSTM's test RMSE on the
+held-out split (pooled over every horizon step) over persistence's, the mean over the evaluation seeds;
+``heldout_rmse_ratio_to_persistence_last_step`` the same at the last horizon step (below 1 beats
+persistence); ``heldout_rmse_ratio_to_persistence_by_model`` gives every model's. They come from the
+training run (``--seeds K`` seeds, ``--heldout FILE`` the fixed held-out set), or, with ``--report``, from
+a `quav train` report.json already written (e.g. the 5-seed evaluation of the shipped model's data; no
+training then).
 """
 
 from __future__ import annotations
@@ -69,8 +80,41 @@ def _largest(directory: Path) -> Path:
     return directory
 
 
+def heldout_ratios(report: dict[str, Any]) -> dict[str, Any]:
+    """The held-out split's RMSE ratios to persistence (mean over the report's seeds)."""
+    evaluation = report.get("evaluation", {}).get("held-out")
+    if evaluation is None:
+        return {
+            "heldout_rmse_ratio_to_persistence": None,
+            "heldout_rmse_ratio_to_persistence_last_step": None,
+        }
+    models = evaluation["models"]
+    return {
+        "heldout_rmse_ratio_to_persistence": models["pso-lstm"]["rmse_ratio_to_persistence"]["mean"],
+        "heldout_rmse_ratio_to_persistence_last_step": models["pso-lstm"][
+            "rmse_ratio_to_persistence_last_step"
+        ]["mean"],
+        "heldout_rmse_ratio_to_persistence_by_model": {
+            name: {
+                "pooled": m["rmse_ratio_to_persistence"]["mean"],
+                "last_step": m["rmse_ratio_to_persistence_last_step"]["mean"],
+            }
+            for name, m in models.items()
+        },
+        "heldout_seeds": evaluation["seeds"],
+    }
+
+
 def main(
-    *, data: list[str], budget_s: float | None, skip_train: bool, iterations: int, keep: str | None = None
+    *,
+    data: list[str],
+    budget_s: float | None,
+    skip_train: bool,
+    iterations: int,
+    keep: str | None = None,
+    heldout: list[str] | None = None,
+    seeds: int = 1,
+    report_path: str | None = None,
 ) -> dict[str, Any]:
     import torch
 
@@ -83,14 +127,20 @@ def main(
         root = Path(tmp)
         largest = _measure(_largest(root / "largest"), iterations=iterations)
         result.update({f"largest_{k}": v for k, v in largest.items()})
-        if not skip_train:
+        if report_path is not None:
+            result.update(heldout_ratios(json.loads(Path(report_path).read_text())))
+            result["heldout_from"] = str(report_path)
+            beside = Path(report_path).parent  # the model `quav train` wrote beside its report
+            measured = _measure(beside, iterations=iterations) if (beside / "card.json").exists() else largest
+            result.update({f"forecast_{k}": v for k, v in measured.items()})
+        elif not skip_train:
             run_dir = Path(keep) if keep else root / "run"
             files = data or [
                 str(write_synthetic_dataset(root / "synthetic.csv", flights=10, duration_s=60.0))
             ]
             config = train.TrainConfig(
-                data=tuple(files), out=str(run_dir), progress=False,
-                **({} if budget_s is None else {"budget_s": budget_s}),
+                data=tuple(files), heldout=tuple(heldout or ()), seeds=seeds, out=str(run_dir),
+                progress=False, **({} if budget_s is None else {"budget_s": budget_s}),
             )  # fmt: skip
             start = time.monotonic()
             code = train.main(config)
@@ -98,13 +148,14 @@ def main(
             result["train_exit_code"] = code
             result["train_budget_s"] = config.budget_s
             result["train_dataset"] = "given" if data else "synthetic (10 flights x 60 s)"
-            trained = _measure(run_dir / "model", iterations=iterations)
+            trained = _measure(run_dir, iterations=iterations)
             result.update({f"forecast_{k}": v for k, v in trained.items()})
             report = json.loads((run_dir / "report.json").read_text())
             paper = report["splits"][0]["models"]
             result["test_rmse_paper_split"] = {m["name"]: m["test"]["rmse"] for m in paper}
-            result["weights_bytes"] = (run_dir / "model" / "model.safetensors").stat().st_size
-        else:
+            result.update(heldout_ratios(report))
+            result["weights_bytes"] = (run_dir / "model.safetensors").stat().st_size
+        elif skip_train:
             result.update({f"forecast_{k}": v for k, v in largest.items()})
     result["machine"] = {
         "python": platform.python_version(),
@@ -120,6 +171,15 @@ def main(
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", action="append", default=[], metavar="FILE")
+    parser.add_argument(
+        "--heldout", action="append", default=[], metavar="FILE", help="the fixed held-out set"
+    )
+    parser.add_argument(
+        "--seeds", type=int, default=1, metavar="K", help="evaluation seeds of the training run"
+    )
+    parser.add_argument(
+        "--report", default=None, metavar="FILE", help="held-out ratios from this report.json"
+    )
     parser.add_argument("--budget-s", type=float, default=None)
     parser.add_argument("--skip-train", action="store_true")
     parser.add_argument("--iter", dest="iterations", type=int, default=1000)
@@ -133,6 +193,9 @@ if __name__ == "__main__":
                 skip_train=ns.skip_train,
                 iterations=ns.iterations,
                 keep=ns.keep,
+                heldout=ns.heldout,
+                seeds=ns.seeds,
+                report_path=ns.report,
             )
         )
     )

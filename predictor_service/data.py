@@ -1,7 +1,10 @@
 """Datasets for the predictor: recordings → flights → splits → windows (docs/design.md §7, §8).
 
-- A dataset is one or more CSV recordings (or directories of them) in the shared column schema. One
-  flight = one (vehicle, run_id); its rows are sorted by ``t_us``. Rows whose target or any available
+- A dataset is one or more recordings (or directories of them) in the shared column schema: CSV
+  (`quav dataset`, `quav record`, `quav simulate --out X.csv`) or NPZ (`quav simulate --out X.npz`).
+  One flight = one (vehicle, run_id); its rows are sorted by ``t_us``. A `quav simulate` run has no
+  ``vehicle``/``run_id`` columns: it is one flight, vehicle 0, run_id = its file's place in the file
+  list (1, 2, …). Rows whose target or any available
   feature column is not finite (e.g. a joined file's truth-only rows) are dropped, and a flight is cut
   into segments where samples are missing (a gap longer than 1.5 sample intervals), so a window never
   spans a gap. Every flight must share one sample interval (50 Hz for `quav dataset` and `quav record`).
@@ -22,6 +25,7 @@ from __future__ import annotations
 
 import hashlib
 import itertools
+import math
 import os
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -31,7 +35,7 @@ from types import MappingProxyType
 import numpy as np
 
 from predictor_service.features import DERIVED
-from quav_sitl.contracts.recording import read_csv_recording
+from quav_sitl.contracts.recording import read_csv_recording, read_npz
 
 __all__ = [
     "FEATURE_SETS",
@@ -47,6 +51,7 @@ __all__ = [
     "holdout_split",
     "load_flights",
     "paper_split",
+    "read_recording",
     "validation_split",
 ]
 
@@ -105,6 +110,15 @@ class Flight:
     source: str
     t_s: np.ndarray
     columns: Mapping[str, np.ndarray]
+    # the data check: the flight's largest target before any cut, and the samples cut by max_target
+    peak_target: float = math.nan
+    cut_samples: int = 0
+    # the flight's variant in its file's metadata (`quav dataset`: scenario, variant, seed, overrides)
+    variant: Mapping[str, object] | None = None
+
+    @property
+    def name(self) -> str:
+        return f"v{self.vehicle}/run{self.run_id}"
 
     @property
     def key(self) -> tuple[int, int, int]:
@@ -151,17 +165,22 @@ class Split:
     description: str = ""
 
 
+RECORDING_SUFFIXES = (".csv", ".npz")
+
+
 def dataset_files(paths: Iterable[str | os.PathLike[str]]) -> list[Path]:
-    """The CSV files named by ``paths`` (directories expand to their ``*.csv``, sorted)."""
+    """The recordings named by ``paths`` (directories expand to their ``*.csv`` and ``*.npz``, sorted)."""
     files: list[Path] = []
     for item in paths:
         path = Path(item)
         if path.is_dir():
-            found = sorted(path.glob("*.csv"))
+            found = sorted(p for p in path.iterdir() if p.suffix in RECORDING_SUFFIXES and p.is_file())
             if not found:
-                raise ValueError(f"{path}: no .csv recordings in this directory")
+                raise ValueError(f"{path}: no .csv or .npz recordings in this directory")
             files.extend(found)
         elif path.is_file():
+            if path.suffix not in RECORDING_SUFFIXES:
+                raise ValueError(f"{path}: not a recording (a .csv or .npz file)")
             files.append(path)
         else:
             raise ValueError(f"{path}: no such file or directory")
@@ -185,6 +204,31 @@ def _segments(t_us: np.ndarray, dt_us: float) -> list[slice]:
     return [slice(a, b) for a, b in itertools.pairwise(edges)]
 
 
+def read_recording(path: Path) -> tuple[dict[str, np.ndarray], dict]:
+    """(columns, metadata) of a CSV or NPZ recording; an NPZ run's vectors become ``name_0, name_1, …``."""
+    if path.suffix == ".npz":
+        arrays, metadata = read_npz(path)
+        cols: dict[str, np.ndarray] = {}
+        for name, arr in arrays.items():
+            if arr.ndim == 2:
+                cols.update({f"{name}_{i}": arr[:, i] for i in range(arr.shape[1])})
+            elif arr.ndim == 1:
+                cols[name] = arr
+        return cols, metadata
+    rec = read_csv_recording(path)
+    return dict(rec.data), dict(rec.metadata)
+
+
+def _variants(metadata: Mapping) -> dict[tuple[int, int], dict]:
+    """(vehicle, run_id) -> that flight's variant, from a `quav dataset` file's metadata."""
+    out: dict[tuple[int, int], dict] = {}
+    for entry in metadata.get("flights", []) if isinstance(metadata.get("flights"), list) else []:
+        if isinstance(entry, dict) and "run_id" in entry:
+            key = (int(entry.get("vehicle", 1)), int(entry["run_id"]))
+            out[key] = {k: v for k, v in entry.items() if k not in ("run_id", "vehicle")}
+    return out
+
+
 def load_flights(
     paths: Iterable[str | os.PathLike[str]], *, min_samples: int = 2, max_target: float | None = None
 ) -> tuple[list[Flight], float]:
@@ -196,23 +240,35 @@ def load_flights(
         raise ValueError(f"max_target must be > 0, got {max_target}")
     files = dataset_files(paths)
     raw: list[tuple[str, int, int, np.ndarray, dict[str, np.ndarray]]] = []
+    variants: dict[tuple[str, int, int], dict] = {}
     shared: set[str] | None = None
-    for path in files:
-        rec = read_csv_recording(path)
-        for needed in ("vehicle", "run_id", "t_us", TARGET):
-            if needed not in rec.data:
+    for place, path in enumerate(files, start=1):
+        data, metadata = read_recording(path)
+        for needed in ("t_us", TARGET):
+            if needed not in data:
                 raise ValueError(f"{path}: not a telemetry recording (no column '{needed}')")
-        present = {c for c in _RAW_COLUMNS if c in rec.data} | {TARGET}
+        if "vehicle" not in data and "run_id" not in data:  # a `quav simulate` run: one flight
+            n = len(data["t_us"])
+            data["vehicle"] = np.zeros(n)
+            data["run_id"] = np.full(n, float(place))
+        for needed in ("vehicle", "run_id"):
+            if needed not in data:
+                raise ValueError(f"{path}: not a telemetry recording (no column '{needed}')")
+        present = {c for c in _RAW_COLUMNS if c in data} | {TARGET}
         present |= {n for n, d in DERIVED.items() if n in _ALL_FEATURES and set(d.inputs) <= present}
         shared = present if shared is None else shared & present
-        vehicle = np.asarray(rec.data["vehicle"], dtype=np.float64)
-        run_id = np.asarray(rec.data["run_id"], dtype=np.float64)
-        ok = np.isfinite(vehicle) & np.isfinite(run_id) & np.isfinite(rec.data["t_us"])
+        vehicle = np.asarray(data["vehicle"], dtype=np.float64)
+        run_id = np.asarray(data["run_id"], dtype=np.float64)
+        t_all = np.asarray(data["t_us"], dtype=np.float64)
+        ok = np.isfinite(vehicle) & np.isfinite(run_id) & np.isfinite(t_all)
+        file_variants = _variants(metadata)
         for v, r in sorted({(int(a), int(b)) for a, b in zip(vehicle[ok], run_id[ok], strict=True)}):
             rows = ok & (vehicle == v) & (run_id == r)
-            cols = {c: np.asarray(rec.data[c], dtype=np.float64)[rows] for c in present if c in rec.data}
+            cols = {c: np.asarray(data[c], dtype=np.float64)[rows] for c in present if c in data}
             cols = derive_features(cols)
-            raw.append((str(path), v, r, np.asarray(rec.data["t_us"], dtype=np.float64)[rows], cols))
+            raw.append((str(path), v, r, t_all[rows], cols))
+            if (v, r) in file_variants:
+                variants[(str(path), v, r)] = file_variants[(v, r)]
     assert shared is not None
     for *_, cols in raw:  # a feature column is usable if finite wherever the target is
         has_target = np.isfinite(cols[TARGET])
@@ -220,7 +276,7 @@ def load_flights(
     seen: set[tuple[int, int]] = set()
     flights: list[Flight] = []
     intervals: list[float] = []
-    staged: list[tuple[str, int, int, np.ndarray, dict[str, np.ndarray]]] = []
+    staged: list[tuple[str, int, int, np.ndarray, dict[str, np.ndarray], float, int]] = []
     for source, v, r, t_us, cols in raw:
         if (v, r) in seen:
             raise ValueError(f"{source}: flight (vehicle {v}, run {r}) also appears in an earlier file")
@@ -232,17 +288,20 @@ def load_flights(
         if np.any(np.diff(t_sorted) == 0):
             raise ValueError(f"{source}: flight (vehicle {v}, run {r}) has two samples with the same t_us")
         cols = {c: a[finite][order] for c, a in cols.items()}
+        peak = float(np.max(cols[TARGET])) if len(t_sorted) else math.nan
+        cut = 0
         if max_target is not None and np.any(cols[TARGET] > max_target):
             end = int(np.argmax(cols[TARGET] > max_target)) + 1
+            cut = len(t_sorted) - end
             t_sorted = t_sorted[:end]
             cols = {c: a[:end] for c, a in cols.items()}
         if len(t_sorted) >= 2:
             intervals.append(float(np.median(np.diff(t_sorted))))
-        staged.append((source, v, r, t_sorted, cols))
+        staged.append((source, v, r, t_sorted, cols, peak, cut))
     if not intervals:
         raise ValueError("the dataset has no flight with two or more valid samples")
     dt_us = float(np.median(intervals))
-    for source, v, r, t_us, cols in staged:
+    for source, v, r, t_us, cols, peak, cut in staged:
         if len(t_us) >= 2 and abs(float(np.median(np.diff(t_us))) - dt_us) > 0.01 * dt_us:
             raise ValueError(
                 f"{source}: flight (vehicle {v}, run {r}) is sampled every "
@@ -251,8 +310,11 @@ def load_flights(
         for k, part in enumerate(_segments(t_us, dt_us)):
             if part.stop - part.start >= min_samples:
                 flights.append(
-                    Flight(v, r, k, source, t_us[part] / 1e6, {c: a[part] for c, a in cols.items()})
-                )
+                    Flight(
+                        v, r, k, source, t_us[part] / 1e6, {c: a[part] for c, a in cols.items()},
+                        peak_target=peak, cut_samples=cut, variant=variants.get((source, v, r)),
+                    )
+                )  # fmt: skip
     if not flights:
         raise ValueError(f"the dataset has no flight segment of at least {min_samples} samples")
     return flights, dt_us / 1e6

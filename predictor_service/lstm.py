@@ -36,12 +36,14 @@ class Lstm:
         time_limit_s: float | None = None,
         clock: Callable[[], float] | None = None,
         name: str = "lstm",
+        deadline: float | None = None,
     ) -> None:
         self.name = name
         self.hyper_params = hyper_params
         self.seed = seed
         self.time_limit_s = time_limit_s
         self.clock = clock
+        self.deadline = deadline  # a time on ``clock``: the run's safety stop
         self.result: TrainResult | None = None
 
     @property
@@ -56,8 +58,9 @@ class Lstm:
         hp = self.hyper_params
         windows = WindowSet.build(train, features=hp.feature_columns, lookback=hp.lookback, horizon=horizon)
         self.result = train_lstm(
-            windows, hp, seed=self.seed, time_limit_s=self.time_limit_s, clock=self.clock
-        )
+            windows, hp, seed=self.seed, time_limit_s=self.time_limit_s, clock=self.clock,
+            deadline=self.deadline,
+        )  # fmt: skip
 
     def predict(self, x: np.ndarray) -> np.ndarray:
         if self.result is None:
@@ -109,6 +112,7 @@ class SearchedLstm:
         on_evaluation: Callable[[Evaluation, float], None] | None = None,
         space: Sequence[Dimension] | None = None,
         name: str | None = None,
+        deadline: float | None = None,
     ) -> None:
         if method == "random" and candidates is None:
             raise ValueError("random search needs a number of candidates")
@@ -129,6 +133,8 @@ class SearchedLstm:
         self.candidate_time_limit_s = candidate_time_limit_s
         self.final_time_limit_s = final_time_limit_s
         self.clock = clock
+        self.deadline = deadline  # a time on ``clock``: the run's safety stop
+        self.truncated_candidates = 0  # candidates cut by a time limit or the deadline
         self.on_evaluation = on_evaluation
         self.space = tuple(space) if space is not None else default_space(self.feature_sets)
         self.search_result: PsoResult | None = None
@@ -147,8 +153,10 @@ class SearchedLstm:
             if len(windows) == 0:
                 return math.inf
             result = train_lstm(
-                windows, hp, seed=self.seed, time_limit_s=self.candidate_time_limit_s, clock=self.clock
-            )
+                windows, hp, seed=self.seed, time_limit_s=self.candidate_time_limit_s, clock=self.clock,
+                deadline=self.deadline,
+            )  # fmt: skip
+            self.truncated_candidates += int(result.truncated)
             model = Lstm(hp, name="candidate")
             model.result = result
             forecast = evaluate(model, val_part, horizon=horizon)
@@ -200,8 +208,9 @@ class SearchedLstm:
             self.search(train, horizon=horizon)
         assert self.best is not None
         final = Lstm(
-            self.best, seed=self.seed, time_limit_s=self.final_time_limit_s, clock=self.clock, name=self.name
-        )
+            self.best, seed=self.seed, time_limit_s=self.final_time_limit_s, clock=self.clock, name=self.name,
+            deadline=self.deadline,
+        )  # fmt: skip
         final.fit(train, horizon=horizon)
         self._final = final
 

@@ -194,8 +194,12 @@ def train_lstm(
     seed: int,
     time_limit_s: float | None = None,
     clock: Callable[[], float] | None = None,
+    deadline: float | None = None,
 ) -> TrainResult:
-    """Train a fresh net on ``windows`` (built with ``hp``'s lookback and features)."""
+    """Train a fresh net on ``windows`` (built with ``hp``'s lookback and features).
+
+    ``time_limit_s`` (this training's wall time) and ``deadline`` (a time on ``clock``: a run's safety
+    stop) truncate it, checked between batches; neither is checked without a clock."""
     if windows.lookback != hp.lookback or windows.feature_names != hp.feature_columns:
         raise ValueError(
             "the windows were built with another lookback or feature set than the hyper-parameters"
@@ -221,7 +225,12 @@ def train_lstm(
     net.train()
 
     def out_of_time() -> bool:
-        return clock is not None and time_limit_s is not None and clock() - start > time_limit_s
+        if clock is None:
+            return False
+        now = clock()
+        return (time_limit_s is not None and now - start > time_limit_s) or (
+            deadline is not None and now >= deadline
+        )
 
     for _ in range(hp.epochs):
         n = min(len(windows), hp.windows_per_epoch)

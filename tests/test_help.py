@@ -43,7 +43,7 @@ def _dotted(obj: Any, key: str) -> Any:
 
 
 def test_only_the_commands_owned_elsewhere_leave_their_options_undocumented() -> None:
-    assert {c.name for c in cli.SUBCOMMANDS if c.config is None} <= {"train", "dataset", "paper"}
+    assert {c.name for c in cli.SUBCOMMANDS if c.config is None} == set()
 
 
 @pytest.mark.parametrize("name", DOCUMENTED)
@@ -61,7 +61,7 @@ def test_each_option_states_its_config_default_and_the_key_it_sets(name: str) ->
         key = notes["key"]
         assert key == options.config_key(action.dest), flag
         default = options.config_default(cls, key)  # KeyError: the help names a key the config lacks
-        if action.dest != "out":  # (montecarlo's is given: it has none)
+        if action.dest != "out" and flag not in _BASE.get(name, []):  # (a base option is given)
             assert _dotted(built, key) == default, f"{name} {flag}: runs with {_dotted(built, key)!r}"
         stated = options.stated_default(action, default, key)
         if action.nargs == 0:  # a flag: it names the value it sets, and that is not the default
@@ -125,10 +125,34 @@ _VALUES: dict[str, str] = {
     "zenoh_connect": "tcp/127.0.0.2:7447", "zenoh_listen": "tcp/127.0.0.1:46001", "signing_key": "key.bin",
     "tlog": "gcs.tlog", "speed": "2.0", "vary": "disturbance.omega", "warning_m": "0.5", "critical_m": "2.0",
     "clear_m": "0.1", "vehicles": "2", "vehicle": "2", "record_every": "3", "scenarios": "hover",
-    "controllers": "pid",
+    "controllers": "pid", "data": "other.csv", "heldout": "held.csv", "ship_split": "held-out",
 }  # fmt: skip
-_BASE: dict[str, list[str]] = {"montecarlo": ["--out", "mc.npz"]}  # what a command needs to build at all
-_OUT = {"montecarlo": "other.npz", "simulate": "run.npz", "paper": "other-out"}
+_BASE: dict[str, list[str]] = {  # what a command needs to build at all
+    "montecarlo": ["--out", "mc.npz"],
+    "dataset": ["--scenario", "hover", "--out", "data.csv"],
+    "train": ["--data", "data.csv"],
+}
+_OUT = {
+    "montecarlo": "other.npz",
+    "simulate": "run.npz",
+    "paper": "other-out",
+    "dataset": "other.csv",
+    "train": "other-model",
+}
+
+
+def _base_without(name: str, action: argparse.Action) -> list[str]:
+    """``name``'s `_BASE` without ``action``'s own option (and its value): so that the option can be set
+    from a file, which a flag would beat."""
+    base, out = _BASE.get(name, []), []
+    k = 0
+    while k < len(base):
+        if base[k] in action.option_strings:
+            k += 2
+            continue
+        out.append(base[k])
+        k += 1
+    return out
 
 
 def _argv(name: str, action: argparse.Action, default: Any, tmp_path: Path) -> list[str]:
@@ -187,7 +211,7 @@ def test_the_config_key_in_each_help_lands_from_a_config_file(name: str, tmp_pat
     parser = cli.subcommand_parser(name)
     cls = cli.config_class(name)
     for action in _options(parser):
-        base = [] if action.dest == "out" else _BASE.get(name, [])  # a flag would beat the file
+        base = _base_without(name, action)  # a flag would beat the file
         key = NOTES.search(action.help or "")["key"]  # type: ignore[index]
         default = options.config_default(cls, key)  # type: ignore[arg-type]
         extra = ["--no-router"] if (name, action.dest) == ("up", "zenoh_connect") else []

@@ -1,4 +1,4 @@
-"""One contract test over every TrainableForecaster: persistence, linear AR, LSTM, PSO-LSTM, random LSTM."""
+"""One contract test over every TrainableForecaster: persistence, linear AR, ridge, LSTM, PSO-LSTM, random LSTM."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from predictor_service import data
-from predictor_service.baselines import LinearAR, Persistence
+from predictor_service.baselines import LinearAR, Persistence, Ridge
 from predictor_service.lstm import Lstm, SearchedLstm
 from predictor_service.model import HyperParams
 from predictor_service.pso import Dimension, PsoOptions
@@ -37,6 +37,7 @@ def _series() -> tuple[list[data.Series], list[data.Series]]:
 FACTORIES: dict[str, Callable[[], TrainableForecaster]] = {
     "persistence": Persistence,
     "linear-ar": lambda: LinearAR(orders=(5, 10, 30)),
+    "ridge": lambda: Ridge(features="err", lookbacks=(5, 12), alphas=(1e-4, 1e-1)),
     "lstm": lambda: Lstm(TINY, seed=1),
     "pso-lstm": lambda: SearchedLstm(
         method="pso",
@@ -113,3 +114,29 @@ def test_linear_ar_picks_its_order_on_the_validation_slice() -> None:
     assert set(model.validation_rmse) == {1, 30}
     assert model.order == min(model.validation_rmse, key=model.validation_rmse.get)
     assert model.coef is not None and model.coef.shape == (model.order + 1, HORIZON)
+
+
+def test_ridge_picks_lookback_and_alpha_on_the_validation_slice_only() -> None:
+    train, test = _series()
+    model = Ridge(features="err", lookbacks=(5, 12), alphas=(1e-4, 1e-1))
+    model.fit(train, horizon=HORIZON)
+    assert set(model.validation_rmse) == {f"L={n}, alpha={a:g}" for n in (5, 12) for a in (1e-4, 1e-1)}
+    chosen = min(model.validation_rmse, key=model.validation_rmse.get)
+    assert chosen == f"L={model.lookback}, alpha={model.alpha:g}"
+    # the choice reads the training series only: the test series can be anything
+    poisoned = [data.Series(s.key, {k: np.full_like(v, np.nan) for k, v in s.columns.items()}, s.score_from)
+                for s in test]  # fmt: skip
+    twin = Ridge(features="err", lookbacks=(5, 12), alphas=(1e-4, 1e-1))
+    twin.fit(train, horizon=HORIZON)
+    assert twin.validation_rmse == model.validation_rmse
+    assert np.all(np.isnan(evaluate(twin, poisoned, horizon=HORIZON).y_pred))
+
+
+def test_ridge_without_penalty_recovers_a_linear_map_of_the_window() -> None:
+    y = np.zeros(400)
+    y[:2] = [1.0, 0.5]
+    for k in range(2, 400):
+        y[k] = 1.6 * y[k - 1] - 0.8 * y[k - 2] + 0.1
+    model = Ridge(features="err_norm", lookbacks=(2,), alphas=(0.0,))
+    model.fit([data.Series((1, 1, 0), {"err_norm_m": y})], horizon=1)
+    assert model.predict(y[None, 100:102, None])[0, 0] == pytest.approx(y[102], abs=1e-8)

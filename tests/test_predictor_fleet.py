@@ -301,7 +301,9 @@ def test_the_fleet_tracker_forecasts_every_sample_as_a_pass_after_every_sample()
 
 def test_the_fleet_tracker_with_the_shipped_model_forecasts_as_the_per_vehicle_tracker() -> None:
     model = Predictor.load_default()
-    batches = _stream(np.random.default_rng(5), vehicles=40, steps=150, events=0.1)
+    # long enough for a thousand forecasts whatever the shipped model's lookback (a window fills first)
+    steps = model.lookback + 150
+    batches = _stream(np.random.default_rng(5), vehicles=40, steps=steps, events=0.1)
     slow, fast = _run_both(model, batches, consecutive=3, clear=25)
     assert {v: [row[:3] for row in rows] for v, rows in fast.items()} == {
         v: [row[:3] for row in rows] for v, rows in slow.items()

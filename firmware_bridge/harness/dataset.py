@@ -330,17 +330,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=int,
         metavar="K",
         default=sup,
-        help="variants per scenario; variant 0 is as shipped (1)",
+        help="variants per scenario; variant 0 is as shipped",
     )
-    parser.add_argument("--seed", type=int, metavar="S", default=sup, help="seed of the variants (0)")
+    parser.add_argument("--seed", type=int, metavar="S", default=sup, help="seed of the variants")
     parser.add_argument(
         "--state-source", dest="state_source", choices=[s.value for s in StateSource], default=sup,
-        help="what the controller sees: the estimator's output or the plant's truth (estimate)",
+        help="what the controller sees: the estimator's output or the plant's truth",
     )  # fmt: skip
-    parser.add_argument("--controller", default=sup, help="smc, pid, se3 or package.module:Class (smc)")
+    parser.add_argument("--controller", default=sup, help="smc, pid, se3 or package.module:Class")
     parser.add_argument(
         "--first-run-id", dest="first_run_id", type=int, metavar="N", default=sup,
-        help="run_id of the first flight; the others follow (1)",
+        help="run_id of the first flight; the others follow",
     )  # fmt: skip
     parser.add_argument(
         "--no-shipped", dest="shipped", action="store_false", default=sup,

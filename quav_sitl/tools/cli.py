@@ -114,6 +114,7 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         "Fly scenarios (with randomised variants) in process and write 50 Hz recordings for training.",
         "firmware_bridge.harness.dataset",
         zenoh=False,
+        config="DatasetConfig",
     ),
     Subcommand(
         "montecarlo",
@@ -145,6 +146,7 @@ SUBCOMMANDS: tuple[Subcommand, ...] = (
         instance=False,
         duration=False,
         zenoh=False,
+        config="TrainConfig",
     ),
     Subcommand(
         "alerts",
