@@ -230,3 +230,21 @@ def test_gains_from_the_airframe() -> None:
     assert kept.smc.mass_hat_initial_kg == 1.8 and kept.smc.nominal_inertia_kg_m2 == (0.005, 0.005, 0.005)
     iris = airframe.gains_for_airframe(realistic, load_vehicle("px4-iris"), mode="realistic", control_hz=250)
     assert iris.pid.nominal_inertia_kg_m2 == (0.029125, 0.029125, 0.055225) and iris.se3.mass_kg == 1.5
+
+
+def test_a_light_payload_on_the_gains_own_airframe_keeps_its_take_off_mass() -> None:
+    """paper-plus flies 0.9–3.5 kg: a take-off mass of 1.16 kg (a `quav dataset` hover variant) is the
+    operator's, not a sign of gains tuned elsewhere. Replacing it with the file's 3.5 kg started the SMC
+    from three times the mass, and in estimate mode such flights ran away within 3.5 s."""
+    light = load_gains(
+        "realistic",
+        overrides={
+            "smc": {"mass_hat_initial_kg": 1.163},
+            "pid": {"hover_mass_kg": 1.163},
+            "se3": {"mass_kg": 1.163},
+        },
+    )
+    kept = airframe.gains_for_airframe(light, load_vehicle("paper-plus"), mode="realistic", control_hz=250)
+    assert (kept.smc.mass_hat_initial_kg, kept.pid.hover_mass_kg, kept.se3.mass_kg) == (1.163, 1.163, 1.163)
+    # (gains tuned for another airframe still take that airframe's mass: the foreign double's 1.0 kg for
+    # the file's 3.5 kg, test_gains_from_the_airframe)

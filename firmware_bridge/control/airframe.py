@@ -13,9 +13,14 @@ mode only (paper mode keeps the paper's gains, docs/design.md §3 item 9):
    attitude loop would run 6.6 times slower than designed, below the position loop. Within the factor
    the file's (or the operator's) J0 is kept: a nominal model that differs from the plant is a
    legitimate choice (docs/design.md §3 item 4).
-2. **Mass.** Likewise, the SMC's initial m̂, the PID's hover mass and SE(3)'s mass, when more than a
-   factor 2 from the vehicle's ``mass_kg``, become ``mass_kg`` (the SMC's adaptive range
-   [m_min, m_max] widened to hold it if needed); an operator's take-off mass within the factor is kept.
+2. **Mass.** Likewise, for gains tuned for another airframe (rule 1 binds for that controller), the
+   SMC's initial m̂, the PID's hover mass and SE(3)'s mass, when more than a factor 2 from the vehicle's
+   ``mass_kg``, become ``mass_kg`` (the SMC's adaptive range [m_min, m_max] widened to hold it if
+   needed). On the gains' own airframe the configured take-off mass is kept, however far from the
+   vehicle file's: it is the operator's payload (paper-plus flies 0.9–3.5 kg). Replacing it there
+   started a 1.16 kg take-off from m̂ = 3.5 kg, and in estimate mode a quarter of `quav dataset`'s
+   randomised light flights ran away within 3.5 s (8 of 35 `hover` variants; 0 of them with the mass
+   kept).
 3. **Motor lag.** The σ2 loop is a first-order loop behind the motor lag τm and one control tick: the
    sweep that chose c2 = 40 s⁻¹ was stable to c2 = 50 and diverged at 60 with τm = 29 ms, i.e. it needs
    c2·(τm + dt) ≲ 1.6–2; the shipped gains sit at c2·(τm + dt) = 40·(0.029 + 0.004) = 1.32. With τm
@@ -63,13 +68,20 @@ def _far(value: float, target: float) -> bool:
     return not (target / MISMATCH_FACTOR <= value <= target * MISMATCH_FACTOR)
 
 
+def _tuned_elsewhere(nominal: tuple[float, ...], inertia: tuple[float, ...]) -> bool:
+    """Rule 1's test: ``nominal`` is more than the factor from the airframe's inertia on some axis."""
+    return any(_far(n, i) for n, i in zip(nominal, inertia, strict=True))
+
+
 def _own_inertia(nominal: tuple[float, ...], inertia: tuple[float, ...]) -> tuple[float, ...]:
     """The vehicle's inertia if ``nominal`` is far from it on any axis, else ``nominal`` (rule 1)."""
-    return inertia if any(_far(n, i) for n, i in zip(nominal, inertia, strict=True)) else tuple(nominal)
+    return inertia if _tuned_elsewhere(nominal, inertia) else tuple(nominal)
 
 
-def _own_mass(nominal: float, mass: float) -> float:
-    return mass if _far(nominal, mass) else nominal
+def _own_mass(nominal: float, mass: float, tuned_elsewhere: bool) -> float:
+    """Rule 2, only for gains tuned for another airframe (rule 1 binds): on their own airframe a
+    take-off mass far from the vehicle file's is the operator's payload (paper-plus flies 0.9-3.5 kg)."""
+    return mass if tuned_elsewhere and _far(nominal, mass) else nominal
 
 
 def hover_speed_rad_s(vehicle: Vehicle, mass_kg: float | None = None) -> float:
@@ -133,7 +145,7 @@ def gains_for_airframe(
         authority_scale(vehicle, smc.c2, max(smc.lambda2[0], smc.lambda2[1]), smc.eta2, tilt),
     )
     m_min, m_max = smc.mass_min_kg, smc.mass_max_kg
-    m_hat = _own_mass(smc.mass_hat_initial_kg, mass)
+    m_hat = _own_mass(smc.mass_hat_initial_kg, mass, _tuned_elsewhere(smc.nominal_inertia_kg_m2, inertia))
     if m_hat < m_min:
         m_min = 0.5 * m_hat
     if m_hat > m_max:
@@ -149,12 +161,16 @@ def gains_for_airframe(
     pid = gains.pid
     pid_changes: dict = {
         "nominal_inertia_kg_m2": _own_inertia(pid.nominal_inertia_kg_m2, inertia),
-        "hover_mass_kg": _own_mass(pid.hover_mass_kg, mass), "tilt_max_rad": min(pid.tilt_max_rad, tilt_cap),
+        "hover_mass_kg": _own_mass(
+            pid.hover_mass_kg, mass, _tuned_elsewhere(pid.nominal_inertia_kg_m2, inertia)
+        ),
+        "tilt_max_rad": min(pid.tilt_max_rad, tilt_cap),
     }  # fmt: skip
     se3 = gains.se3
     se3_changes: dict = {
         "nominal_inertia_kg_m2": _own_inertia(se3.nominal_inertia_kg_m2, inertia),
-        "mass_kg": _own_mass(se3.mass_kg, mass), "tilt_max_rad": min(se3.tilt_max_rad, tilt_cap),
+        "mass_kg": _own_mass(se3.mass_kg, mass, _tuned_elsewhere(se3.nominal_inertia_kg_m2, inertia)),
+        "tilt_max_rad": min(se3.tilt_max_rad, tilt_cap),
     }  # fmt: skip
     if s < 1.0:
         pid_changes.update(
